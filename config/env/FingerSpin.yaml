@@ -1,0 +1,6 @@
+# @package _global_
+defaults:
+  - /alg: dm_control
+
+env:
+  name: FingerSpin

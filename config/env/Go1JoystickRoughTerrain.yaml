@@ -1,0 +1,6 @@
+# @package _global_
+defaults:
+  - /alg: locomotion
+
+env:
+  name: Go1JoystickRoughTerrain

@@ -1,0 +1,6 @@
+# @package _global_
+defaults:
+  - /alg: manipulation
+
+env:
+  name: PandaRobotiqPushCube

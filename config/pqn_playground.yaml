@@ -1,0 +1,36 @@
+# Actor-critic PQN on MuJoCo Playground.
+#   python purejaxql/pqn_playground.py env=CheetahRun [alg.lr_start=3e-4] [num_seeds=5]
+# `env=<Task>` picks config/env/<Task>.yaml, which selects the preset of the task's domain
+# (config/alg/{dm_control,locomotion,manipulation}.yaml) and any per-task overrides.
+# Force another preset with alg=<preset>. The resolved config is saved in the run directory.
+defaults:
+  - _self_
+  - env: CheetahRun
+
+env:
+  name: ???                 # set by config/env/<Task>.yaml
+  impl: jax                 # physics backend: jax (pure MJX) or warp (MuJoCo Warp; falls back to jax if unavailable)
+  full_reset: false         # false: a finished episode restarts from its env's cached start state (Playground's default)
+  randomize: true           # use Playground's domain randomiser where the task has one
+  menagerie_path: null      # local mujoco_menagerie checkout (locomotion and manipulation tasks)
+  actor_obs_key: state      # for dict observations: what the actor sees ...
+  critic_obs_key: privileged_state  # ... and what the critic sees
+  overrides: {}             # extra Playground env config entries, e.g. {naconmax: 200000}
+
+seed: 0
+num_seeds: 1                # seeds vmapped in one jit (seed, seed+1, ...)
+num_evals: 20               # evaluations of the deterministic policy during training (the last is the final one)
+
+wandb:
+  mode: disabled            # disabled | offline | online
+  project: purejaxql
+  entity: null
+
+hydra:
+  run:
+    dir: runs/pqn_playground/${env.name}/${now:%Y-%m-%d_%H-%M-%S}_s${seed}
+  sweep:
+    dir: runs/pqn_playground/multirun/${now:%Y-%m-%d_%H-%M-%S}
+    subdir: ${env.name}_s${seed}_${hydra.job.num}
+  job:
+    chdir: false

@@ -1,0 +1,89 @@
+"""Small test-side environments behind the Playground env interface used by pqn_playground:
+reset(rng) -> State, step(State, action) -> State, with State = mujoco_playground's State
+(fields data, obs, reward, done, metrics, info) and `action_size`, actions in [-1, 1]."""
+
+import jax
+import jax.numpy as jnp
+from mujoco_playground._src.mjx_env import State
+
+
+def _state(data, obs, reward=0.0, done=0.0):
+    return State(data=data, obs=obs, reward=jnp.asarray(reward, jnp.float32),
+                 done=jnp.asarray(done, jnp.float32), metrics={}, info={})
+
+
+class GymnaxPendulum:
+    """gymnax's Pendulum-v1 (torque in [-2, 2], 200-step time limit, never terminates) with
+    actions rescaled from [-1, 1]. The time limit is left to the trainer's episode_length."""
+
+    action_size = 1
+    episode_length = 200
+
+    def __init__(self):
+        import gymnax
+
+        self.env, self.params = gymnax.make("Pendulum-v1")
+
+    def reset(self, rng):
+        obs, s = self.env.reset_env(rng, self.params)
+        return _state(s, obs)
+
+    def step(self, state, action):
+        obs, s, reward, _, _ = self.env.step_env(jax.random.PRNGKey(0), state.data,
+                                                 2.0 * action, self.params)
+        return _state(s, obs, reward)
+
+
+class CounterEnv:
+    """Deterministic: obs = [t, uid]; reward = t; terminates when t reaches `terminate_at`
+    (never if 0). The uid from the reset key makes each reset distinguishable."""
+
+    action_size = 2
+
+    def __init__(self, terminate_at=0):
+        self.terminate_at = terminate_at
+
+    def reset(self, rng):
+        uid = jax.random.uniform(rng)
+        return _state({"t": jnp.asarray(0.0), "uid": uid}, jnp.stack([0.0, uid]))
+
+    def step(self, state, action):
+        t = state.data["t"] + 1.0
+        done = (t == self.terminate_at) if self.terminate_at else False
+        data = {"t": t, "uid": state.data["uid"]}
+        return _state(data, jnp.stack([t, data["uid"]]), t, done)
+
+
+class DictPointMass:
+    """A 2-D point mass driven to the origin, with dict observations: the actor sees noisy
+    position only ('state', 2 values), the critic sees position and velocity
+    ('privileged_state', 4 values). Reward = -|position|."""
+
+    action_size = 2
+    episode_length = 50
+
+    def reset(self, rng):
+        pos = jax.random.uniform(rng, (2,), minval=-1.0, maxval=1.0)
+        data = {"pos": pos, "vel": jnp.zeros(2)}
+        return _state(data, self._obs(data))
+
+    def _obs(self, data):
+        return {"state": data["pos"], "privileged_state": jnp.concatenate([data["pos"], data["vel"]])}
+
+    def step(self, state, action):
+        vel = 0.9 * state.data["vel"] + 0.1 * action
+        pos = jnp.clip(state.data["pos"] + 0.1 * vel, -2.0, 2.0)
+        data = {"pos": pos, "vel": vel}
+        return _state(data, self._obs(data), -jnp.linalg.norm(pos))
+
+
+class NaNRewardEnv(CounterEnv):
+    """CounterEnv whose reward turns NaN from step `nan_from` of each episode on."""
+
+    def __init__(self, nan_from=3):
+        super().__init__()
+        self.nan_from = nan_from
+
+    def step(self, state, action):
+        nxt = super().step(state, action)
+        return nxt.replace(reward=jnp.where(nxt.data["t"] >= self.nan_from, jnp.nan, nxt.reward))
