@@ -19,6 +19,8 @@ env:
 
 seed: 0
 num_seeds: 1                # seeds vmapped in one jit (seed, seed+1, ...)
+matmul_precision: highest   # float32 matmuls; 'default' allows TF32 on NVIDIA GPUs (faster, but
+                            # Playground's maintainers report TF32 can hurt training)
 num_evals: 20               # evaluations of the deterministic policy during training (the last is the final one)
 
 wandb:

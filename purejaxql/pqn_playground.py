@@ -136,6 +136,11 @@ def load_playground(env_cfg: dict, domain: str):
     if cfg.get("action_repeat", 1) != 1:
         raise ConfigError(f"Task '{env_cfg['name']}' uses action_repeat != 1, which is not supported.")
     env = registry.load(env_cfg["name"], config=cfg)
+    if cfg.impl == "warp":  # MuJoCo Warp prints from inside kernels whenever the (deliberately
+        # small) solver iteration budget of Playground's configs is used up: silence that.
+        model = env.unwrapped._mjx_model
+        quiet = model.opt.replace(_impl=model.opt._impl.replace(warn_overflow=0))
+        env.unwrapped._mjx_model = model.replace(opt=quiet)
     randomizer = registry.get_domain_randomizer(env_cfg["name"]) if env_cfg["randomize"] else None
     return env, int(cfg.episode_length), randomizer
 
@@ -734,6 +739,7 @@ def run(config: dict, run_dir: Path) -> dict:
     sizes = schedule_sizes(config)
     logger = RunLogger(config, sizes, run_dir, wandb_run)
     train = make_train(config, log_fn=logger)
+    jax.config.update("jax_default_matmul_precision", config["matmul_precision"])
     print(f"Compiling ({sizes['num_updates']} updates of {sizes['batch']} env steps, "
           f"{config['num_seeds']} seed(s), {sizes['num_chunks']} evaluations)...")
     t = time.time()
