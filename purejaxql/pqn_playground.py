@@ -704,12 +704,12 @@ def save_final(ts: TrainState, config: dict, run_dir: Path) -> list[Path]:
 
     paths = []
     for i in range(config["num_seeds"]):
-        one = jax.tree.map(lambda x: x[i], ts)
-        tensors = {**flat_arrays(unfreeze(one.actor_params), "actor"),
-                   **flat_arrays(unfreeze(one.critic_params), "critic")}
-        for stream, stats in one.obs_stats.items():
-            tensors.update(flat_arrays(stats._asdict(), f"obs_norm/{stream}"))
-        tensors.update(flat_arrays(one.reward_stats._asdict(), "reward_norm"))
+        seed_i = partial(jax.tree.map, lambda x: x[i])
+        tensors = {**flat_arrays(unfreeze(seed_i(ts.actor_params)), "actor"),
+                   **flat_arrays(unfreeze(seed_i(ts.critic_params)), "critic"),
+                   **flat_arrays(seed_i(ts.reward_stats._asdict()), "reward_norm")}
+        for stream, stats in ts.obs_stats.items():
+            tensors.update(flat_arrays(seed_i(stats._asdict()), f"obs_norm/{stream}"))
         path = run_dir / f"params_seed{config['seed'] + i}.safetensors"
         save_file(tensors, str(path))
         paths.append(path)
