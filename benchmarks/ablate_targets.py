@@ -1,0 +1,78 @@
+"""Measured comparison of the two target choices of pqn_playground.py:
+  alg.bootstrap  = greedy   (V(s') = Q(s', pi(s')))  vs  executed  (V(s') = Q(s', a'_executed))
+  alg.truncation = bootstrap (bootstrap through time limits from the true final obs)  vs  terminal
+Each variant trains `--seeds` vmapped seeds; prints final eval return mean ± std per variant.
+
+    python benchmarks/ablate_targets.py --env CartpoleSwingup --seeds 4 alg.total_timesteps=10000000
+    python benchmarks/ablate_targets.py --pendulum --seeds 8      # CPU: gymnax Pendulum-v1 adapter
+"""
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+from purejaxql import pqn_playground as pqn  # noqa: E402
+
+VARIANTS = [("greedy", "bootstrap"), ("executed", "bootstrap"), ("greedy", "terminal"),
+            ("executed", "terminal")]
+PENDULUM = ["alg.num_envs=64", "alg.num_steps=16", "alg.num_minibatches=8",
+            "alg.actor_hidden=[64,64]", "alg.critic_hidden=[128,128]", "alg.num_eval_envs=32",
+            "alg.lr_start=1e-3", "alg.lr_end=1e-4", "alg.gamma=0.95", "alg.normalize_reward=true",
+            "alg.total_timesteps=200000", "num_evals=4"]
+
+
+def main():
+    p = argparse.ArgumentParser()
+    p.add_argument("--env", default="CartpoleSwingup")
+    p.add_argument("--pendulum", action="store_true")
+    p.add_argument("--seeds", type=int, default=4)
+    p.add_argument("--out", default=None)
+    p.add_argument("overrides", nargs="*")
+    args = p.parse_args()
+    from hydra import compose, initialize_config_dir
+    from omegaconf import OmegaConf
+
+    env, episode_length = None, None
+    base = [f"env={args.env}", f"num_seeds={args.seeds}"] + (PENDULUM if args.pendulum else [])
+    if args.pendulum:
+        sys.path.insert(0, str(ROOT / "tests"))
+        from envs import GymnaxPendulum
+
+        env = GymnaxPendulum()
+        episode_length = env.episode_length
+    rows = []
+    for bootstrap, truncation in VARIANTS:
+        with initialize_config_dir(config_dir=str(pqn.CONFIG_DIR), version_base="1.3"):
+            cfg = compose("pqn_playground", overrides=base + args.overrides + [
+                f"alg.bootstrap={bootstrap}", f"alg.truncation={truncation}"])
+        config = OmegaConf.to_container(cfg, resolve=False)
+        config.pop("hydra", None)
+        config["alg"]["total_timesteps"] = int(float(config["alg"]["total_timesteps"]))
+        jax.config.update("jax_default_matmul_precision", config["matmul_precision"])
+        t = time.time()
+        _, metrics = jax.block_until_ready(jax.jit(pqn.make_train(config, env, episode_length))(
+            jax.random.PRNGKey(config["seed"])))
+        final = np.asarray(metrics["eval_return"])[-1]
+        rows.append(dict(bootstrap=bootstrap, truncation=truncation, mean=float(final.mean()),
+                         std=float(final.std()), per_seed=final.round(1).tolist(),
+                         seconds=time.time() - t))
+        print(rows[-1], flush=True)
+    task = "Pendulum-v1 (gymnax)" if args.pendulum else args.env
+    print(f"\n{task}, {args.seeds} seeds, {config['alg']['total_timesteps']:.3g} env steps, "
+          f"device {jax.devices()[0].device_kind}")
+    print("| bootstrap | truncation | final eval return (mean ± std) |\n|---|---|---|")
+    for r in rows:
+        print(f"| {r['bootstrap']} | {r['truncation']} | {r['mean']:.1f} ± {r['std']:.1f} |")
+    if args.out:
+        Path(args.out).write_text(json.dumps(rows, indent=2))
+
+
+if __name__ == "__main__":
+    main()
