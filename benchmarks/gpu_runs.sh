@@ -12,11 +12,12 @@ case $cmd in
   bench)
     out=$1
     python benchmarks/playground_speed.py --tasks CheetahRun WalkerRun CartpoleSwingup \
-      --impls jax warp --num-envs 1024 --steps 100 --e2e-impl ${E2E_IMPL:-jax warp} --e2e-updates 10 \
+      --impls jax warp --num-envs 1024 --steps 100 --e2e-impl ${E2E_IMPL:-auto} --e2e-updates 10 \
       --out "$out/bench.json" 2>&1 | grep -v "solver iterations\|To disable the print\|linesearch iter\|^Module"
     ;;
-  launch)
+  launch)  # IMPL may be 'best': the e2e impl chosen by a previous `bench` (its bench.json in $3)
     impl=$1; runs=$2; mkdir -p "$runs"
+    [ "$impl" = best ] && impl=$(python -c "import json,sys; print(json.load(open(sys.argv[1]))['e2e_impl'][0])" "$3/bench.json")
     for task in $TASKS; do
       setsid nohup python purejaxql/pqn_playground.py env=$task env.impl=$impl num_seeds=2 \
         ${EXTRA:-} hydra.run.dir="$runs/$task" > "$runs/$task.log" 2>&1 < /dev/null &

@@ -89,7 +89,7 @@ def main():
     p.add_argument("--impls", nargs="+", default=["jax", "warp"])
     p.add_argument("--num-envs", type=int, default=1024)
     p.add_argument("--steps", type=int, default=200)
-    p.add_argument("--e2e-impl", nargs="*", default=["jax"])
+    p.add_argument("--e2e-impl", nargs="*", default=["auto"], help="impls, or 'auto'")
     p.add_argument("--e2e-updates", type=int, default=20)
     p.add_argument("--e2e-seeds", type=int, default=1)
     p.add_argument("--precision", default="highest")
@@ -107,6 +107,10 @@ def main():
                 raw.append(dict(task=task, impl=impl, num_envs=args.num_envs, steps_per_s=float("nan"),
                                 ms_per_step=float("nan"), compile_s=float("nan"), error=repr(e)[:300]))
             print(raw[-1], flush=True)
+    if args.e2e_impl == ["auto"]:  # the backend that stepped the first task faster
+        first = [r for r in raw if r["task"] == args.tasks[0] and r["steps_per_s"] == r["steps_per_s"]]
+        args.e2e_impl = [max(first, key=lambda r: r["steps_per_s"])["impl"]]
+        print(f"end-to-end runs use impl={args.e2e_impl[0]}", flush=True)
     for task in args.tasks:
         for impl in args.e2e_impl:
             e2e.append(end_to_end(task, impl, args.e2e_updates, args.e2e_seeds, args.precision,
@@ -119,7 +123,7 @@ def main():
         print(table(e2e, ["task", "impl", "num_seeds", "updates", "steps_per_s", "compile_s"]))
     if args.out:
         Path(args.out).write_text(json.dumps(dict(device=device, jax=jax.__version__, raw=raw,
-                                                  e2e=e2e), indent=2))
+                                                  e2e=e2e, e2e_impl=args.e2e_impl), indent=2))
 
 
 if __name__ == "__main__":

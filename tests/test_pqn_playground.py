@@ -365,3 +365,21 @@ def test_dm_control_cartpole_run_writes_the_run_directory(small_config, tmp_path
     tensors = load_file(str(tmp_path / "params_seed1.safetensors"))
     assert any(k.startswith("actor/") for k in tensors) and "obs_norm/actor/mean" in tensors
     assert tensors["obs_norm/actor/mean"].shape == (5,)  # CartpoleBalance observation size
+
+
+DM_CONTROL = sorted(n for n, d in pqn.playground_domains().items() if d == "dm_control")
+
+
+@pytest.mark.all_tasks
+@pytest.mark.parametrize("task", DM_CONTROL)
+def test_every_dm_control_task_loads_and_trains(task):
+    """Two updates of each of the 25 DM Control tasks (impl jax). About 30 s per task on CPU,
+    so deselected by default: run with `pytest -m all_tasks`."""
+    config = compose(overrides=[f"env={task}", "env.impl=jax", "alg.num_envs=4", "alg.num_steps=4",
+                                "alg.num_minibatches=2", "alg.num_epochs=1", "alg.total_timesteps=32",
+                                "alg.actor_hidden=[16]", "alg.critic_hidden=[16]",
+                                "alg.num_eval_envs=2", "num_evals=1"])
+    ts, metrics = jax.jit(pqn.make_train(config))(jax.random.PRNGKey(0))
+    for key in ("critic_loss", "actor_loss", "eval_return"):
+        assert np.isfinite(np.asarray(metrics[key])).all(), key
+    assert int(ts.update[0]) == 2

@@ -1,0 +1,43 @@
+# PQN on the MinAtar games of gymnax.
+#   python purejaxql/pqn_minatar.py env=Breakout-MinAtar [num_seeds=10] [alg.lr=1e-3]
+# `env` is a plain string (not a config group): Breakout-MinAtar, Asterix-MinAtar,
+# Freeway-MinAtar or SpaceInvaders-MinAtar. The resolved config is saved in the run directory.
+env: Breakout-MinAtar
+seed: 0
+num_seeds: 1                # seeds vmapped in one jit (seed, seed+1, ...)
+num_evals: 20               # greedy evaluations during training (the last is the final one)
+
+wandb:
+  mode: disabled            # disabled | offline | online
+  project: purejaxql
+  entity: null
+
+# The authors' MinAtar preset.
+alg:
+  total_timesteps: 10000000
+  num_envs: 128
+  num_steps: 32             # rollout length per update
+  num_epochs: 2
+  num_minibatches: 32       # per epoch
+  conv_filters: 16          # one 3x3 'VALID' conv ...
+  conv_kernel: 3
+  hidden: 128               # ... and one dense layer, LayerNorm + ReLU after each
+  lr: 5.0e-4                # RAdam, linearly annealed to lr_end over training
+  lr_end: 0.0
+  max_grad_norm: 10.0
+  gamma: 0.99
+  lam: 0.65
+  eps_start: 1.0            # epsilon-greedy exploration, linear from eps_start to eps_end ...
+  eps_end: 0.05
+  eps_decay_fraction: 0.1   # ... over this fraction of training
+  truncation: bootstrap     # bootstrap | terminal: how a time-limit end is treated
+  num_eval_envs: 128
+
+hydra:
+  run:
+    dir: runs/pqn_minatar/${env}/${now:%Y-%m-%d_%H-%M-%S}_s${seed}
+  sweep:
+    dir: runs/pqn_minatar/multirun/${now:%Y-%m-%d_%H-%M-%S}
+    subdir: ${env}_s${seed}_${hydra.job.num}
+  job:
+    chdir: false
