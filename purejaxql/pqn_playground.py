@@ -374,6 +374,21 @@ def action_penalty(action, ref_action, tau, scale=1.0):
     return (excess**2).mean(-1)
 
 
+def critic_loss(critic, params, critic_obs, action, target):
+    """Huber loss of every ensemble member to the same Q(lambda) targets, summed over members."""
+    q = critic.apply(params, critic_obs, action)  # [K, B]
+    return huber(q - target).mean(-1).sum(), q.mean()
+
+
+def actor_loss(actor, critic, params, critic_params, actor_obs, critic_obs, ref_action, beta, tau,
+               scale):
+    """-Q(s, pi(s)) (ensemble mean) + beta * penalty on moving away from the collected a~."""
+    action = actor.apply(params, actor_obs)
+    q = critic.apply(critic_params, critic_obs, action).mean(0)
+    penalty = action_penalty(action, ref_action, tau, scale)
+    return (-q + beta * penalty).mean(), penalty.mean()
+
+
 def noise_std(progress, start, end, decay_fraction):
     """Exploration sigma, linear from start to end over the first decay_fraction of training."""
     return start + (end - start) * jnp.clip(progress / decay_fraction, 0.0, 1.0)
@@ -523,24 +538,16 @@ def make_train(config: dict, env=None, episode_length=None, log_fn: Callable | N
         targets = q_lambda_targets(rewards, next_values, terminal, done, gamma, lam)
 
         # 4. Several epochs of minibatch updates of critic, then actor.
-        def critic_loss(params, mb):
-            q = critic.apply(params, critic_input(norm_obs(obs_stats, mb["obs"])), mb["action"])
-            return huber(q - mb["target"]).mean(-1).sum(), q.mean()
-
-        def actor_loss(params, critic_params, mb):
-            obs = norm_obs(obs_stats, mb["obs"])
-            action = actor.apply(params, obs["actor"])
-            q = critic.apply(critic_params, critic_input(obs), action).mean(0)
-            penalty = action_penalty(action, mb["det_action"], alg["penalty_tau"], action_scale)
-            return (-q + alg["penalty_beta"] * penalty).mean(), penalty.mean()
-
         def minibatch_step(carry, mb):
             actor_params, critic_params, actor_opt, critic_opt = carry
-            (c_loss, q_mean), grads = jax.value_and_grad(critic_loss, has_aux=True)(critic_params, mb)
+            obs = norm_obs(obs_stats, mb["obs"])
+            (c_loss, q_mean), grads = jax.value_and_grad(critic_loss, argnums=1, has_aux=True)(
+                critic, critic_params, critic_input(obs), mb["action"], mb["target"])
             upd, critic_opt = critic_tx.update(grads, critic_opt, critic_params)
             critic_params = optax.apply_updates(critic_params, upd)
-            (a_loss, pen), grads = jax.value_and_grad(actor_loss, has_aux=True)(
-                actor_params, critic_params, mb)
+            (a_loss, pen), grads = jax.value_and_grad(actor_loss, argnums=2, has_aux=True)(
+                actor, critic, actor_params, critic_params, obs["actor"], critic_input(obs),
+                mb["det_action"], alg["penalty_beta"], alg["penalty_tau"], action_scale)
             upd, actor_opt = actor_tx.update(grads, actor_opt, actor_params)
             actor_params = optax.apply_updates(actor_params, upd)
             return (actor_params, critic_params, actor_opt, critic_opt), (c_loss, a_loss, pen, q_mean)
