@@ -12,7 +12,7 @@ case $cmd in
   bench)
     out=$1
     python benchmarks/playground_speed.py --tasks CheetahRun WalkerRun CartpoleSwingup \
-      --impls jax warp --num-envs 1024 --steps 100 --e2e-impl ${E2E_IMPL:-auto} --e2e-updates 10 \
+      --impls jax warp --num-envs 1024 --steps 100 --e2e-impl ${E2E_IMPL:-auto} --e2e-updates 5 \
       --out "$out/bench.json" 2>&1 | grep -v "solver iterations\|To disable the print\|linesearch iter\|^Module"
     ;;
   launch)  # IMPL may be 'best': the e2e impl chosen by a previous `bench` (its bench.json in $3)
@@ -30,5 +30,15 @@ case $cmd in
   collect)
     runs=$1; tgz=$2
     tar czf "$tgz" -C "$runs" $(cd "$runs" && ls -d *.log */metrics.csv */summary.json */config.yaml 2>/dev/null)
+    ;;
+  wait)  # keep the machine busy for SECONDS, printing progress, then collect into OUT
+    runs=$1; secs=$2; out=$3
+    end=$((SECONDS + secs))
+    while [ $SECONDS -lt $end ]; do
+      sleep 30
+      if ! pgrep -f pqn_playground.py > /dev/null; then echo "all runs finished"; break; fi
+    done
+    bash "$0" status "$runs"; nvidia-smi --query-gpu=utilization.gpu,memory.used --format=csv
+    bash "$0" collect "$runs" "$out/runs.tgz"
     ;;
 esac
