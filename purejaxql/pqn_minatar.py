@@ -55,7 +55,7 @@ def check_env_name(name) -> None:
 def validate(config: dict) -> None:
     """Fail fast, in one sentence per problem, on settings that cannot train."""
     alg = config["alg"]
-    check_env_name(config["env"])
+    check_env_name(config.get("env"))
     for key in ("num_envs", "num_steps", "num_epochs", "num_minibatches", "num_eval_envs",
                 "conv_filters", "conv_kernel", "hidden", "total_timesteps"):
         if not (isinstance(alg[key], (int, float)) and alg[key] > 0):
@@ -82,6 +82,22 @@ def validate(config: dict) -> None:
         raise ConfigError("alg.eps_decay_fraction must lie in (0, 1].")
 
 
+def register_game_configs() -> None:
+    """Let Hydra take `env=<game>` on the command line. Because config/env/ (the Playground
+    script's config group) exists in the shared config directory, Hydra treats any `env=...`
+    as a config-group choice, never as a plain key. Each game is therefore registered as a
+    structured option of that group holding nothing but the string `env: <game>`, and
+    config/pqn_minatar.yaml selects it as an `optional` default, so an unknown name reaches
+    `validate` (via Hydra's recorded choice, see `main`) instead of failing inside Hydra."""
+    from hydra.core.config_store import ConfigStore
+
+    for game in GAMES:
+        ConfigStore.instance().store(group="env", name=game, node={"env": game}, package="_global_")
+
+
+register_game_configs()
+
+
 def make_game(name: str):
     """gymnax env and its default params (params.max_steps_in_episode is the time limit)."""
     import gymnax
@@ -97,7 +113,9 @@ def make_game(name: str):
 
 class QNetwork(nn.Module):
     """The authors' MinAtar network: one 'VALID' 3x3 conv and one hidden dense layer, LayerNorm
-    and ReLU after each, He-normal init, a linear head with one output per action."""
+    and ReLU after each, He-normal init, a linear head with one output per action. The 0/1
+    observation planes go in as they are (the authors' script divides them by 255, an Atari
+    leftover that LayerNorm after the conv largely undoes)."""
 
     num_actions: int
     filters: int = 16
@@ -568,6 +586,7 @@ if __name__ == "__main__":
 
         logging.getLogger("jax").setLevel(logging.WARNING)
         config = config_from_hydra(cfg)
+        config["env"] = HydraConfig.get().runtime.choices["env"]  # as typed, known or not
         try:
             validate(config)
             run(config, Path(HydraConfig.get().runtime.output_dir))
