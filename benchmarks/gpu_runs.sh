@@ -12,7 +12,7 @@ case $cmd in
   bench)
     out=$1
     python benchmarks/playground_speed.py --tasks CheetahRun WalkerRun CartpoleSwingup \
-      --impls jax warp --num-envs 1024 --steps 100 --e2e-impl ${E2E_IMPL:-auto} --e2e-updates 5 \
+      --impls jax warp --num-envs 1024 --steps 100 --e2e-impl ${E2E_IMPL:-auto} --e2e-updates ${E2E_UPDATES:-5} \
       --out "$out/bench.json" 2>&1 | grep -v "solver iterations\|To disable the print\|linesearch iter\|^Module"
     ;;
   launch)  # IMPL may be 'best': the e2e impl chosen by a previous `bench` (its bench.json in $3)

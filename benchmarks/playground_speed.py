@@ -111,7 +111,7 @@ def main():
         first = [r for r in raw if r["task"] == args.tasks[0] and r["steps_per_s"] == r["steps_per_s"]]
         args.e2e_impl = [max(first, key=lambda r: r["steps_per_s"])["impl"]]
         print(f"end-to-end runs use impl={args.e2e_impl[0]}", flush=True)
-    for task in args.tasks:
+    for task in args.tasks if args.e2e_updates > 0 else []:
         for impl in args.e2e_impl:
             e2e.append(end_to_end(task, impl, args.e2e_updates, args.e2e_seeds, args.precision,
                                   args.e2e_overrides))
