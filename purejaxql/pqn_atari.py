@@ -21,13 +21,14 @@ minibatches). Seeds are vmapped: one pool of num_seeds * num_envs envs, seed i o
 
   * At the step where an episode ends (done = terminated | truncated) envpool returns the true
     final observation; it resets on the NEXT step, which ignores the action and returns the
-    first observation of the new episode with reward 0 and info["elapsed_step"] == 0. That
-    "reset step" is no transition of the MDP and is masked out of the loss. So s'_t is always
-    the observation returned by step t, and truncated episodes bootstrap from their true final
+    first observation of the new episode with reward 0. That "reset step" is no transition of
+    the MDP and is masked out of the loss (valid_t = not done_{t-1}). So s'_t is always the
+    observation returned by step t, and truncated episodes bootstrap from their true final
     state. Its value max_a Q(s'_t, a) is the Q computed to act at step t + 1 (same network).
   * With episodic life a life loss sets terminated (a terminal for learning, lam cut and no
-    bootstrap) but the game goes on without a reset step; info["terminated"] (or a truncation)
-    marks the end of the game, which is what scores are reported over.
+    bootstrap). The next step is again a reset step (action ignored, reward 0), but a soft one:
+    the game goes on, info["elapsed_step"] is not reset and the frame stack continues. The end
+    of the game, which scores are reported over, is info["terminated"] or a truncation.
   * info["reward"] is the raw, unclipped reward: reported scores use it, learning the clipped one.
 
     python purejaxql/pqn_atari.py env=Pong-v5
@@ -107,9 +108,8 @@ def validate(config: dict) -> None:
         if not 0.0 <= alg[key] <= 1.0:
             raise ConfigError(f"alg.{key} must lie in [0, 1], got {alg[key]!r}.")
     if config["wandb"]["mode"] not in ("disabled", "offline", "online"):
-        raise ConfigError(
-            f"wandb.mode must be 'disabled', 'offline' or 'online', got {config['wandb']['mode']!r}."
-        )
+        raise ConfigError(f"wandb.mode must be 'disabled', 'offline' or 'online', "
+                          f"got {config['wandb']['mode']!r}.")
 
 
 def atari_names() -> list[str]:
@@ -129,8 +129,8 @@ def check_env_name(name: str) -> None:
     raise ConfigError(
         f"Unknown env '{name}'{hint}; valid Atari names are: {', '.join(atari_names())}; "
         f"envpool.list_all_envs() lists all {len(valid)} envpool names, of which those with "
-        f"discrete actions and image or vector observations (e.g. LunarLander-v3, CartPole-v1) "
-        f"work here too."
+        f"discrete actions and image or vector observations (such as LunarLander-v3 and "
+        f"CartPole-v1) work here too."
     )
 
 
@@ -286,6 +286,7 @@ class Runner(NamedTuple):
     obs: jax.Array  # [seeds, envs, ...] observation to act on next
     score: jax.Array  # raw score of each env's current game
     clipped_score: jax.Array  # the same with clipped rewards
+    prev_done: jax.Array  # the last step ended an episode: the next step is a reset step
     update: jax.Array
 
 
@@ -295,7 +296,7 @@ class Transition(NamedTuple):
     reward: jax.Array  # what learning sees (clipped for Atari)
     terminated: jax.Array  # no bootstrap (a life loss with episodic life, or game over)
     done: jax.Array  # terminated | truncated: the Q(lambda) trace is cut
-    valid: jax.Array  # False at envpool's reset steps
+    valid: jax.Array  # False at envpool's reset steps (the step after done)
     q: jax.Array  # Q(obs, .) used to act; Q(s'_{t-1}, .) for the previous step's target
     game_over: jax.Array  # the game (score episode) ended
     game_score: jax.Array  # raw score of the game that ended (0 elsewhere)
@@ -333,7 +334,10 @@ def make_train(config: dict, log_fn: Callable | None = None):
     network = QNetwork(info.num_actions, image=len(info.obs_shape) == 3,
                        hidden=tuple(alg["mlp_hidden"]))
     grad_steps = sizes["num_updates"] * alg["num_epochs"] * alg["num_minibatches"]
-    lr = optax.linear_schedule(alg["lr"], 0.0, grad_steps) if alg["lr_linear_decay"] else alg["lr"]
+    lr = optax.constant_schedule(alg["lr"])
+    if alg["lr_linear_decay"]:  # to 0 over training (clipped: float rounding ends it at -1e-11)
+        decay = optax.linear_schedule(alg["lr"], 0.0, grad_steps)
+        lr = lambda count: jnp.maximum(decay(count), 0.0)  # noqa: E731
     tx = optax.chain(optax.clip_by_global_norm(alg["max_grad_norm"]), optax.radam(lr))
     gamma, lam = alg["gamma"], alg["lam"]
     q_all = jax.vmap(network.apply)  # over seeds: params [S], obs [S, N, ...] -> [S, N, A]
@@ -393,25 +397,25 @@ def make_train(config: dict, log_fn: Callable | None = None):
 
         # 1. Rollout: num_steps steps of every env, all seeds in one envpool call per step.
         def env_step(carry, key):  # key [S, 2]
-            handle, obs, score, clipped = carry
+            handle, obs, score, clipped, prev_done = carry
             q = q_all(ts.params, obs)
             action = jax.vmap(eps_greedy, in_axes=(0, 0, None))(key, q, eps).astype(jnp.int32)
-            handle, (next_obs, reward, term, trunc, env_info_) = xla_step(
+            handle, (next_obs, reward, term, trunc, out) = xla_step(
                 handle, action.reshape(-1), env_ids)
-            reward, term, trunc = per_seed(reward), per_seed(term).astype(bool), per_seed(trunc).astype(bool)
-            raw = per_seed(env_info_["reward"]) if "reward" in env_info_ else reward
-            game_end = per_seed(env_info_["terminated"]).astype(bool) if "terminated" in env_info_ else term
+            reward, term, trunc = per_seed(reward), per_seed(term), per_seed(trunc)
+            term, trunc = term.astype(bool), trunc.astype(bool)
+            raw = per_seed(out["reward"]) if "reward" in out else reward  # unclipped (Atari)
+            game_end = per_seed(out["terminated"]).astype(bool) if "terminated" in out else term
             game_over = game_end | trunc
-            score, clipped = score + raw, clipped + reward
-            tr = Transition(obs, action, reward, term, term | trunc,
-                            per_seed(env_info_["elapsed_step"]) > 0, q, game_over,
+            score, clipped, done = score + raw, clipped + reward, term | trunc
+            tr = Transition(obs, action, reward, term, done, ~prev_done, q, game_over,
                             jnp.where(game_over, score, 0.0), jnp.where(game_over, clipped, 0.0))
             carry = (handle, per_seed(next_obs), jnp.where(game_over, 0.0, score),
-                     jnp.where(game_over, 0.0, clipped))
+                     jnp.where(game_over, 0.0, clipped), done)
             return carry, tr
 
-        carry = (runner.handle, runner.obs, runner.score, runner.clipped_score)
-        (handle, obs, score, clipped), traj = jax.lax.scan(env_step, carry, step_keys)
+        carry = (runner.handle, runner.obs, runner.score, runner.clipped_score, runner.prev_done)
+        (handle, obs, score, clipped, prev_done), traj = jax.lax.scan(env_step, carry, step_keys)
 
         # 2. Targets and updates per seed; max_a Q(s'_{T-1}, a) needs one more forward pass.
         last_q = q_all(ts.params, obs)
@@ -419,12 +423,12 @@ def make_train(config: dict, log_fn: Callable | None = None):
         ts, m = jax.vmap(learn)(ts, traj_s, last_q, keys[:, 2])
         m.update(games=traj.game_over.sum((0, 2)), score_sum=traj.game_score.sum((0, 2)),
                  clipped_sum=traj.game_clipped.sum((0, 2)), epsilon=jnp.full(num_seeds, eps))
-        return Runner(ts, handle, obs, score, clipped, runner.update + 1), m
+        return Runner(ts, handle, obs, score, clipped, prev_done, runner.update + 1), m
 
     def finite(tree):
         return jnp.all(jnp.asarray([jnp.isfinite(x).all() for x in jax.tree.leaves(tree)]))
 
-    def run_chunk(runner: Runner, _):
+    def run_chunk(runner: Runner):
         runner, m = jax.lax.scan(update_step, runner, None, sizes["updates_per_chunk"])
         games = m["games"].sum(0)  # per seed
         metrics = {k: m[k].mean(0) for k in ("loss", "q_mean", "target_mean")}
@@ -432,8 +436,7 @@ def make_train(config: dict, log_fn: Callable | None = None):
             eval_return=m["score_sum"].sum(0) / games,  # NaN where no game ended
             train_return=m["clipped_sum"].sum(0) / games,
             episodes=games, epsilon=m["epsilon"][-1],
-            lr=jnp.full(num_seeds, lr(runner.update * alg["num_epochs"] * alg["num_minibatches"])
-                        if callable(lr) else lr),
+            lr=jnp.full(num_seeds, lr(runner.update * alg["num_epochs"] * alg["num_minibatches"])),
             finite_loss=jnp.isfinite(m["loss"]).all(0),
             finite_params=jax.vmap(finite)(runner.ts.params),
         )
@@ -447,10 +450,11 @@ def make_train(config: dict, log_fn: Callable | None = None):
         # the first envpool step must follow the reset: make the handle depend on it
         env_handle, obs = jax.lax.optimization_barrier((jnp.asarray(handle), obs))
         zeros = jnp.zeros((num_seeds, num_envs))
-        runner = Runner(ts, env_handle, per_seed(obs), zeros, zeros, jnp.asarray(0))
+        runner = Runner(ts, env_handle, per_seed(obs), zeros, zeros, zeros.astype(bool),
+                        jnp.asarray(0))
 
         def chunk(runner, i):
-            runner, metrics = run_chunk(runner, None)
+            runner, metrics = run_chunk(runner)
             if log_fn is not None:
                 jax.debug.callback(log_fn, i, metrics, ordered=True)
             return runner, metrics
@@ -599,15 +603,19 @@ def run(config: dict, run_dir: Path) -> dict:
         raise
     wall = time.time() - logger.t0
     save_final(runner, config, run_dir)
-    last = [r for r in logger.rows if r["update"] == sizes["num_updates"]]
-    finals = [r["eval_return"] for r in last]
-    hns = [r["human_normalized"] for r in last]
+    # per seed, the score of the games that ended in the last logging period that had any
+    seeds = [config["seed"] + i for i in range(config["num_seeds"])]
+    finals = []
+    for seed in seeds:
+        scored = [r for r in logger.rows if r["seed"] == seed and not math.isnan(r["eval_return"])]
+        finals.append(scored[-1]["eval_return"] if scored else float("nan"))
+    mean = float(np.nanmean(finals)) if np.isfinite(finals).any() else float("nan")
     env_steps = sizes["num_updates"] * sizes["batch"]
     summary = dict(
-        env=config["env"], seeds=[r["seed"] for r in last], final_eval_return=nan_to_none(finals),
-        final_eval_mean=nan_to_none([float(np.nanmean(finals)) if np.isfinite(finals).any()
-                                     else float("nan")])[0],
-        final_human_normalized=nan_to_none(hns), env_steps=env_steps, train_seconds=wall,
+        env=config["env"], seeds=seeds, final_eval_return=nan_to_none(finals),
+        final_eval_mean=nan_to_none([mean])[0],
+        final_human_normalized=nan_to_none([human_normalized(config["env"], f) for f in finals]),
+        env_steps=env_steps, train_seconds=wall,
         compile_seconds=logger.t0 - t,
         steps_per_second=env_steps * config["num_seeds"] / wall, envpool_interface="xla",
         device=str(jax.devices()[0].device_kind), backend=jax.default_backend())
