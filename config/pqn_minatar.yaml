@@ -1,13 +1,8 @@
 # PQN on the MinAtar games of gymnax.
 #   python purejaxql/pqn_minatar.py env=Breakout-MinAtar [num_seeds=10] [alg.lr=1e-3]
-# `env` is a plain string in the composed config: Breakout-MinAtar, Asterix-MinAtar,
-# Freeway-MinAtar or SpaceInvaders-MinAtar. (Hydra reads `env=...` as a choice of the config
-# group env/, which config/env/ of the Playground script creates; purejaxql/pqn_minatar.py
-# registers each game there as the one-line config `env: <game>`.) The resolved config is saved
-# in the run directory.
-defaults:
-  - optional env: Breakout-MinAtar   # -> env: Breakout-MinAtar
-  - _self_
+# `env`: Breakout-MinAtar, Asterix-MinAtar, Freeway-MinAtar or SpaceInvaders-MinAtar.
+# The resolved config is saved in the run directory.
+env: Breakout-MinAtar
 
 seed: 0
 num_seeds: 1                # seeds vmapped in one jit (seed, seed+1, ...)
@@ -41,9 +36,9 @@ alg:
 
 hydra:
   run:
-    dir: runs/pqn_minatar/${hydra:runtime.choices.env}/${now:%Y-%m-%d_%H-%M-%S}_s${seed}
+    dir: runs/pqn_minatar/${env}/${now:%Y-%m-%d_%H-%M-%S}_s${seed}
   sweep:
     dir: runs/pqn_minatar/multirun/${now:%Y-%m-%d_%H-%M-%S}
-    subdir: ${hydra:runtime.choices.env}_s${seed}_${hydra.job.num}
+    subdir: ${env}_s${seed}_${hydra.job.num}
   job:
     chdir: false

@@ -636,26 +636,9 @@ def config_from_hydra(cfg) -> dict:
     return config
 
 
-def treat_env_as_plain_key() -> None:
-    """config/env/ holds pqn_playground's task group, so Hydra would read `env=Pong-v5` as a
-    choice in that group ("Could not override 'env'"); for this script `env` is a plain string
-    key. Hydra (pinned 1.3.8) decides that by asking its config repository whether a group of
-    that name exists: answer no for 'env'. Called only from the command line below."""
-    from hydra._internal.config_repository import ConfigRepository
-
-    group_exists = ConfigRepository.group_exists
-
-    def without_env_group(self, config_path: str) -> bool:
-        return config_path != "env" and group_exists(self, config_path)
-
-    ConfigRepository.group_exists = without_env_group
-
-
 if __name__ == "__main__":
     import hydra
     from hydra.core.hydra_config import HydraConfig
-
-    treat_env_as_plain_key()
 
     @hydra.main(version_base="1.3", config_path=str(CONFIG_DIR), config_name="pqn_atari")
     def main(cfg):

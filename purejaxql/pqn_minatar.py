@@ -82,22 +82,6 @@ def validate(config: dict) -> None:
         raise ConfigError("alg.eps_decay_fraction must lie in (0, 1].")
 
 
-def register_game_configs() -> None:
-    """Let Hydra take `env=<game>` on the command line. Because config/env/ (the Playground
-    script's config group) exists in the shared config directory, Hydra treats any `env=...`
-    as a config-group choice, never as a plain key. Each game is therefore registered as a
-    structured option of that group holding nothing but the string `env: <game>`, and
-    config/pqn_minatar.yaml selects it as an `optional` default, so an unknown name reaches
-    `validate` (via Hydra's recorded choice, see `main`) instead of failing inside Hydra."""
-    from hydra.core.config_store import ConfigStore
-
-    for game in GAMES:
-        ConfigStore.instance().store(group="env", name=game, node={"env": game}, package="_global_")
-
-
-register_game_configs()
-
-
 def make_game(name: str):
     """gymnax env and its default params (params.max_steps_in_episode is the time limit)."""
     import gymnax
@@ -586,7 +570,6 @@ if __name__ == "__main__":
 
         logging.getLogger("jax").setLevel(logging.WARNING)
         config = config_from_hydra(cfg)
-        config["env"] = HydraConfig.get().runtime.choices["env"]  # as typed, known or not
         try:
             validate(config)
             run(config, Path(HydraConfig.get().runtime.output_dir))

@@ -12,7 +12,9 @@ def compose(config_name="pqn_playground", overrides=()):
     from hydra import compose as hydra_compose, initialize_config_dir
     from omegaconf import OmegaConf
 
-    with initialize_config_dir(config_dir=str(ROOT / "config"), version_base="1.3"):
+    # pqn_playground's config groups (env/, alg/) live in their own folder
+    config_dir = ROOT / "config" / ("playground" if config_name == "pqn_playground" else "")
+    with initialize_config_dir(config_dir=str(config_dir), version_base="1.3"):
         cfg = hydra_compose(config_name=config_name, overrides=list(overrides))
     config = OmegaConf.to_container(cfg, resolve=False)
     config.pop("hydra", None)

@@ -214,11 +214,7 @@ TINY = ["alg.num_envs=4", "alg.num_steps=8", "alg.num_minibatches=2", "alg.num_e
 
 
 def atari_config(*overrides, env="Pong-v5"):
-    # `env=...` as a compose override would pick from pqn_playground's config/env group (the
-    # command line handles that, see test_command_line_run); set the plain key afterwards.
-    config = compose("pqn_atari", TINY + list(overrides))
-    config["env"] = env
-    return config
+    return compose("pqn_atari", TINY + list(overrides) + [f"env={env}"])
 
 
 def test_preset_is_the_authors():

@@ -224,7 +224,7 @@ def test_domain_randomisation_path_gives_each_env_its_own_model(small_config):
 
 def test_every_playground_task_has_a_config_with_its_domain_preset():
     domains = pqn.playground_domains()
-    files = {p.stem for p in (ROOT / "config" / "env").glob("*.yaml")}
+    files = {p.stem for p in (ROOT / "config" / "playground" / "env").glob("*.yaml")}
     assert files == set(domains) and len(domains) == 54
     for name, preset in [("CheetahRun", "dm_control"), ("Go1JoystickFlatTerrain", "locomotion"),
                          ("PandaPickCube", "manipulation")]:

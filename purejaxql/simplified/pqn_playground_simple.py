@@ -23,7 +23,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-CONFIG_DIR = str(Path(__file__).resolve().parents[2] / "config")
+CONFIG_DIR = str(Path(__file__).resolve().parents[2] / "config" / "playground")
 
 
 # Networks: an MLP with LayerNorm + ReLU after every hidden layer. The critic is an ensemble of

@@ -1,7 +1,7 @@
 # Actor-critic PQN on MuJoCo Playground.
 #   python purejaxql/pqn_playground.py env=CheetahRun [alg.lr_start=3e-4] [num_seeds=5]
-# `env=<Task>` picks config/env/<Task>.yaml, which selects the preset of the task's domain
-# (config/alg/{dm_control,locomotion,manipulation}.yaml) and any per-task overrides.
+# `env=<Task>` picks config/playground/env/<Task>.yaml, which selects the preset of the task's
+# domain (config/playground/alg/{dm_control,locomotion,manipulation}.yaml) and any per-task overrides.
 # Force another preset with alg=<preset>. The resolved config is saved in the run directory.
 defaults:
   - _self_
