@@ -17,7 +17,7 @@ case $cmd in
     ;;
   launch)  # IMPL may be 'best': the e2e impl chosen by a previous `bench` (its bench.json in $3)
     impl=$1; runs=$2; mkdir -p "$runs"
-    [ "$impl" = best ] && impl=$(python -c "import json,sys; print(json.load(open(sys.argv[1]))['e2e_impl'][0])" "$3/bench.json")
+    [ "$impl" = best ] && impl=$(python -c "import json,sys; print(json.load(open(sys.argv[1]))['e2e_impl'][0])" "$3/bench.json" 2>/dev/null || echo jax)
     for task in $TASKS; do
       setsid nohup python purejaxql/pqn_playground.py env=$task env.impl=$impl num_seeds=2 \
         ${EXTRA:-} hydra.run.dir="$runs/$task" > "$runs/$task.log" 2>&1 < /dev/null &
