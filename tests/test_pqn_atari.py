@@ -11,6 +11,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 from conftest import ROOT, compose
+from references import random_episode_ends, reference_targets
 
 from purejaxql import pqn_atari as pqn
 
@@ -21,44 +22,16 @@ envpool = pytest.importorskip("envpool")
 # ---------------------------------------------------------------------------------------------
 
 
-def reference_targets(rewards, next_q, term, done, gamma, lam):
-    """Slow and obvious: walk back from the end of each env's rollout, max over actions."""
-    T, N, A = next_q.shape
-    out = np.zeros((T, N))
-    for n in range(N):
-        for t in reversed(range(T)):
-            v = max(next_q[t, n, a] for a in range(A))
-            if term[t, n]:
-                out[t, n] = rewards[t, n]
-            elif done[t, n] or t == T - 1:  # truncation, or the rollout ends: pure bootstrap
-                out[t, n] = rewards[t, n] + gamma * v
-            else:
-                out[t, n] = rewards[t, n] + gamma * ((1 - lam) * v + lam * out[t + 1, n])
-    return out
-
-
-def random_episode_ends(rng, T, N):
-    term = rng.random((T, N)) < 0.15
-    trunc = (rng.random((T, N)) < 0.1) & ~term
-    # make sure the last two steps of the rollout see every case
-    term[-2:, 0], trunc[-2:, 0] = True, False
-    term[-2:, 1], trunc[-2:, 1] = False, True
-    term[-2:, 2], trunc[-2:, 2] = False, False
-    term[-1, 3], trunc[-2, 3] = True, True
-    term[-2, 4], trunc[-1, 4] = True, True
-    return term, trunc
-
-
 def test_q_lambda_targets_match_numpy_reference():
     rng = np.random.default_rng()
     T, N, A, gamma, lam = 9, 12, 5, 0.97, 0.65
     for _ in range(3):
         rewards, next_q = rng.normal(size=(T, N)), rng.normal(size=(T, N, A))
-        term, trunc = random_episode_ends(rng, T, N)
+        term, trunc = random_episode_ends(rng, T, N, p_term=0.15)
         done = term | trunc
         got = pqn.q_lambda_targets(jnp.asarray(rewards), jnp.asarray(next_q), jnp.asarray(term),
                                    jnp.asarray(done), gamma, lam)
-        np.testing.assert_allclose(got, reference_targets(rewards, next_q, term, done, gamma, lam),
+        np.testing.assert_allclose(got, reference_targets(rewards, next_q.max(-1), term, done, gamma, lam),
                                    rtol=1e-5, atol=1e-5)
 
 

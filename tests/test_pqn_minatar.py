@@ -11,6 +11,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 from conftest import ROOT, compose
+from references import random_episode_ends, reference_targets
 from flax import struct
 from gymnax.environments import spaces
 
@@ -78,33 +79,6 @@ class CounterEnv:
 # ---------------------------------------------------------------------------------------------
 # Q(lambda) targets against a NumPy loop
 # ---------------------------------------------------------------------------------------------
-
-
-def reference_targets(rewards, values, term, done, gamma, lam):
-    """Slow and obvious: walk back from the end of each env's rollout."""
-    T, N = rewards.shape
-    out = np.zeros((T, N))
-    for n in range(N):
-        for t in reversed(range(T)):
-            if term[t, n]:
-                out[t, n] = rewards[t, n]
-            elif done[t, n] or t == T - 1:  # truncation, or the rollout ends: pure bootstrap
-                out[t, n] = rewards[t, n] + gamma * values[t, n]
-            else:
-                out[t, n] = rewards[t, n] + gamma * ((1 - lam) * values[t, n] + lam * out[t + 1, n])
-    return out
-
-
-def random_episode_ends(rng, T, N):
-    term = rng.random((T, N)) < 0.1
-    trunc = (rng.random((T, N)) < 0.1) & ~term
-    # make sure the last two steps of the rollout see every case
-    term[-2:, 0], trunc[-2:, 0] = True, False
-    term[-2:, 1], trunc[-2:, 1] = False, True
-    term[-2:, 2], trunc[-2:, 2] = False, False
-    term[-1, 3], trunc[-2, 3] = True, True
-    term[-2, 4], trunc[-1, 4] = True, True
-    return term, trunc
 
 
 def test_q_lambda_targets_match_numpy_reference():
