@@ -1,0 +1,145 @@
+"""purejaxql.compare on hand-written run directories with known answers."""
+import csv
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+from scipy import stats
+
+from purejaxql import compare
+from purejaxql.pqn_playground import METRIC_FIELDS
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def make_run(run_dir: Path, env, curves: dict, algorithm=None, steps_per_eval=1000,
+             seconds_per_eval=2.0):
+    """A run dir like the training scripts write; curves maps seed -> eval returns per eval."""
+    run_dir.mkdir(parents=True)
+    config = {"env": env, "seed": min(curves), "num_seeds": len(curves)}
+    if algorithm:
+        config["algorithm"] = algorithm
+    (run_dir / "config.yaml").write_text(yaml.safe_dump(config, sort_keys=False))
+    n = len(next(iter(curves.values())))
+    with open(run_dir / "metrics.csv", "w", newline="") as f:
+        writer = csv.DictWriter(f, METRIC_FIELDS)
+        writer.writeheader()
+        for i in range(n):  # one row per seed per evaluation, interleaved as RunLogger writes them
+            for seed, returns in curves.items():
+                row = {k: 0.0 for k in METRIC_FIELDS}
+                row.update(seed=seed, update=i + 1, env_steps=(i + 1) * steps_per_eval,
+                           wall_time=(i + 1) * seconds_per_eval, eval_return=returns[i])
+                writer.writerow(row)
+    name = env["name"] if isinstance(env, dict) else env
+    finals = [c[-1] for c in curves.values()]
+    (run_dir / "summary.json").write_text(json.dumps(
+        {"env": name, "seeds": list(curves), "final_eval_return": finals}))
+    return run_dir
+
+
+@pytest.fixture
+def tree(tmp_path):
+    runs = tmp_path / "runs"
+    make_run(runs / "pqn_playground" / "CheetahRun" / "a", {"name": "CheetahRun"},
+             {0: [10, 100, 500], 1: [20, 200, 700]})
+    make_run(runs / "pqn_playground" / "CheetahRun" / "b", {"name": "CheetahRun"},
+             {2: [30, 300, 600]})
+    make_run(runs / "pqn_playground" / "WalkerWalk" / "a", {"name": "WalkerWalk"},
+             {0: [1, 2, 800], 1: [1, 2, 900]})
+    make_run(runs / "other" / "CheetahRun" / "a", {"name": "CheetahRun"},
+             {0: [5, 50, 250], 1: [5, 60, 350]}, algorithm="sac")
+    make_run(runs / "pqn_minatar" / "Breakout-MinAtar" / "a", "Breakout-MinAtar",
+             {0: [0, 1, 4], 1: [0, 2, 8], 2: [1, 3, 6]})
+    return runs
+
+
+def test_load_runs_and_final_returns(tree):
+    runs = compare.load_runs([tree])
+    assert len(runs) == 5
+    found = {(r["algorithm"], r["task"], r["domain"]) for r in runs}
+    assert found == {("pqn_playground", "CheetahRun", "dm_control"),
+                     ("pqn_playground", "WalkerWalk", "dm_control"),
+                     ("sac", "CheetahRun", "dm_control"),
+                     ("pqn_minatar", "Breakout-MinAtar", "minatar")}
+    finals = compare.final_returns(runs)
+    assert sorted(finals[("CheetahRun", "pqn_playground")]) == [500, 600, 700]
+    assert list(finals[("CheetahRun", "sac")]) == [250, 350]
+    assert list(finals[("Breakout-MinAtar", "pqn_minatar")]) == [4, 8, 6]
+    labelled = compare.load_runs([tree / "other"], {str(tree / "other"): "MySAC"})
+    assert labelled[0]["algorithm"] == "MySAC"
+
+
+def test_bootstrap_ci():
+    assert compare.bootstrap_ci(np.full(5, 3.5)) == (3.5, 3.5)
+    x = np.random.default_rng(1).normal(10, 2, size=8)
+    lo, hi = compare.bootstrap_ci(x)
+    assert lo < x.mean() < hi
+    idx = np.random.default_rng(compare.RNG_SEED).integers(0, 8, size=(10_000, 8))
+    expected = np.percentile(x[idx].mean(axis=1), [2.5, 97.5])
+    np.testing.assert_allclose((lo, hi), expected)
+    assert compare.bootstrap_ci(x) == (lo, hi)  # reproducible
+
+
+def test_iqm():
+    x = np.array([100.0, -50, 3, 1, 4, 2, 1000, -7])  # sorted: -50 -7 1 2 3 4 100 1000
+    assert compare.iqm(x) == pytest.approx((1 + 2 + 3 + 4) / 4)
+    y = np.random.default_rng(2).normal(size=37)
+    assert compare.iqm(y) == pytest.approx(stats.trim_mean(y, 0.25))
+
+
+def test_stratified_bootstrap_resamples_within_tasks():
+    # constant scores within each task: any within-task resample gives the same pool
+    scores = {"a": np.full(3, 0.2), "b": np.full(5, 0.8)}  # pool: 3 x 0.2, 5 x 0.8
+    m, lo, hi = compare.stratified_bootstrap_iqm(scores)
+    expected = stats.trim_mean(np.r_[np.full(3, 0.2), np.full(5, 0.8)], 0.25)
+    assert m == pytest.approx(expected) and lo == pytest.approx(m) and hi == pytest.approx(m)
+    # random data: the CI contains the point estimate and is reproducible
+    rng = np.random.default_rng(3)
+    scores = {"a": rng.uniform(size=5), "b": rng.uniform(1, 2, size=5)}
+    m, lo, hi = compare.stratified_bootstrap_iqm(scores)
+    assert lo <= m <= hi and lo < hi
+    assert compare.stratified_bootstrap_iqm(scores) == (m, lo, hi)
+
+
+def test_report_and_curves(tree, tmp_path):
+    runs = compare.load_runs([tree])
+    out = tmp_path / "report"
+    text = compare.write_report(runs, out, {"Breakout-MinAtar": 10}).read_text()
+    lo, hi = compare.bootstrap_ci(np.array([500.0, 700, 600]))
+    assert f"| CheetahRun | pqn_playground | 600.00 | [{lo:.2f}, {hi:.2f}] | 3 |" in text
+    assert "| CheetahRun | sac | 300.00 |" in text
+    assert "| WalkerWalk | pqn_playground | 850.00 |" in text
+    assert "| Breakout-MinAtar | pqn_minatar | 6.00 |" in text
+    # dm_control pqn_playground: scores 0.5 0.6 0.7 0.8 0.9 -> IQM of the middle = 0.7
+    pooled = np.array([0.5, 0.7, 0.6, 0.8, 0.9])
+    assert f"| dm_control | pqn_playground | {stats.trim_mean(pooled, 0.25):.3f} |" in text
+    assert "| minatar | pqn_minatar | 0.600 |" in text  # 4 8 6 / 10 -> IQM of 3 = 0.6
+    assert "| CheetahRun | dm_control | 1000 |" in text
+    assert "| Breakout-MinAtar | minatar | 10 |" in text
+    pngs = compare.plot_curves(runs, out)
+    assert {p.name for p in pngs} == {"curves_CheetahRun.png", "curves_WalkerWalk.png",
+                                      "curves_Breakout-MinAtar.png"}
+    assert all(p.stat().st_size > 1000 for p in pngs)
+
+
+def test_max_score_defaults_to_best_run(tree):
+    runs = compare.load_runs([tree])
+    maxes = compare.max_scores(runs, compare.final_returns(runs))
+    assert maxes == {"CheetahRun": 1000.0, "WalkerWalk": 1000.0, "Breakout-MinAtar": 8.0}
+
+
+def test_cli_on_parent_folder(tree, tmp_path):
+    out = tmp_path / "cli_report"
+    result = subprocess.run(
+        [sys.executable, "-m", "purejaxql.compare", str(tree), "--out", str(out),
+         "--max-score", "Breakout-MinAtar=10", "--label", f"{tree / 'other'}=MySAC"],
+        cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert result.returncode == 0, result.stderr
+    text = (out / "report.md").read_text()
+    assert "| CheetahRun | MySAC | 300.00 |" in text
+    assert "| Breakout-MinAtar | pqn_minatar | 6.00 |" in text
+    assert (out / "curves_CheetahRun.png").stat().st_size > 0
