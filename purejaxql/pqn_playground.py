@@ -566,10 +566,9 @@ def make_train(config: dict, env=None, episode_length=None, log_fn: Callable | N
         carry, (c_loss, a_loss, pen, q_mean) = jax.lax.scan(
             epoch, carry, jax.random.split(k_perm, alg["num_epochs"]))
 
-        ended = (traj.terminated | traj.truncated).sum()
         metrics = dict(critic_loss=c_loss.mean(), actor_loss=a_loss.mean(), penalty=pen.mean(),
                        q_mean=q_mean.mean(), target_mean=targets.mean(), sigma=sigma,
-                       episodes=ended, return_sum=traj.episode_return.sum())
+                       episodes=done.sum(), return_sum=traj.episode_return.sum())
         ts = TrainState(*carry, obs_stats, reward_stats, disc_return, env_state, ts.update + 1, rng)
         return ts, metrics
 

@@ -207,7 +207,9 @@ def test_every_playground_task_has_a_config_with_its_domain_preset():
         expected = compose(overrides=[f"env={name}", f"alg={preset}"])
         assert config["env"]["name"] == name
         assert config["alg"]["num_envs"] == {"dm_control": 1024}.get(preset, 4096)
-        assert config["alg"] == expected["alg"] or name == "PandaPickCube"
+        per_task = {"gamma", "lam"} if name == "PandaPickCube" else set()  # published overrides
+        assert {k: v for k, v in config["alg"].items() if k not in per_task} == \
+            {k: v for k, v in expected["alg"].items() if k not in per_task}
     assert compose(overrides=["env=PandaPickCube"])["alg"]["gamma"] == 0.95
     assert compose(overrides=["env=Op3Joystick"])["alg"]["gamma"] == 0.97
     assert compose(overrides=["env=Go1JoystickFlatTerrain"])["alg"]["gamma"] == 0.95
@@ -250,7 +252,6 @@ def test_missing_menagerie_says_how_to_provide_it(small_config, tmp_path, monkey
 
 
 def test_wandb_is_optional(small_config, tmp_path):
-    pytest.importorskip("hydra")
     try:
         import wandb  # noqa: F401
 
