@@ -71,9 +71,10 @@ def validate(config: dict) -> None:
                 "num_eval_envs", "total_timesteps"):
         if not (isinstance(alg[key], (int, float)) and alg[key] > 0):
             raise ConfigError(f"alg.{key} must be a positive number, got {alg[key]!r}.")
-    for key in ("num_seeds", "num_evals"):
-        if not (isinstance(config[key], int) and config[key] > 0):
-            raise ConfigError(f"{key} must be a positive integer, got {config[key]!r}.")
+    for key in ("num_seeds", "num_evals", "checkpoint_every"):
+        value = config.get(key, 1)
+        if not (isinstance(value, int) and value > 0):
+            raise ConfigError(f"{key} must be a positive integer, got {value!r}.")
     batch = alg["num_envs"] * alg["num_steps"]
     if batch % alg["num_minibatches"]:
         raise ConfigError(
@@ -435,12 +436,29 @@ def schedule_sizes(config: dict) -> dict:
                 updates_per_chunk=updates_per_chunk, num_updates=num_chunks * updates_per_chunk)
 
 
-def make_train(config: dict, env=None, episode_length=None, log_fn: Callable | None = None):
-    """Return `train(rng) -> (final TrainState per seed, metrics [chunks, seeds])`, jit-able.
+class Trainer(NamedTuple):
+    """What `make_trainer` builds. All TrainStates hold every seed (leading axis `num_seeds`)."""
+
+    sizes: dict  # schedule_sizes(config)
+    init: Callable  # init(rng) -> TrainState of all seeds
+    run_chunk: Callable  # run_chunk(ts) -> (ts, metrics per seed): one evaluation chunk
+    train: Callable  # train(rng) -> (final ts, metrics [chunks, seeds]): every chunk in one scan
+    policy: Callable  # policy(actor_params, obs_stats, obs) -> deterministic action (one seed)
+    evaluate: Callable  # evaluate(actor_params, obs_stats, rng, n) -> n episode returns (one seed)
+    vec_env: Callable  # vec_env(n) -> VecEnv of n nominal (not randomised) envs
+    env: Any  # the single-env task (Playground env, or the env passed in)
+    actor: nn.Module
+
+
+def make_trainer(config: dict, env=None, episode_length=None, log_fn: Callable | None = None):
+    """Build the jit-able pieces of training (see Trainer). `run` drives `init` and `run_chunk`
+    from a Python loop over chunks (checkpointing between them); `train` runs every chunk inside
+    one `lax.scan`, calling `log_fn(chunk, metrics)` on the host after each, for tests and
+    benchmarks. Both give the same chunks from the same state.
 
     `env` (with `episode_length`) replaces the Playground task, for tests and custom tasks; it
     needs reset(rng)/step(state, action) on single envs and states with .obs/.reward/.done/.data
-    like Playground's. `log_fn(chunk, metrics)` is called on the host after every chunk.
+    like Playground's.
     """
     validate(config)
     alg, env_cfg = config["alg"], config["env"]
@@ -457,7 +475,9 @@ def make_train(config: dict, env=None, episode_length=None, log_fn: Callable | N
     action_dim = env.action_size
     train_env = VecEnv(env, num_envs, episode_length, *obs_keys, randomizer=randomizer,
                        rng=jax.random.PRNGKey(config["seed"]), full_reset=env_cfg["full_reset"])
-    eval_env = VecEnv(env, alg["num_eval_envs"], episode_length, *obs_keys)
+
+    def vec_env(n):
+        return VecEnv(env, n, episode_length, *obs_keys)
 
     actor = Actor(tuple(alg["actor_hidden"]), action_dim, low, high)
     critic = CriticEnsemble(tuple(alg["critic_hidden"]), alg["num_critics"])
@@ -485,7 +505,7 @@ def make_train(config: dict, env=None, episode_length=None, log_fn: Callable | N
         noise = sigma * action_scale * jax.random.normal(rng, det_action.shape)
         return jnp.clip(det_action + noise, low, high)
 
-    def init(rng) -> TrainState:
+    def init_seed(rng) -> TrainState:
         rng, k_actor, k_critic, k_env = jax.random.split(rng, 4)
         env_state = train_env.reset(k_env)
         obs = jax.tree.map(lambda x: x[0], train_env.obs(env_state))
@@ -572,32 +592,34 @@ def make_train(config: dict, env=None, episode_length=None, log_fn: Callable | N
         ts = TrainState(*carry, obs_stats, reward_stats, disc_return, env_state, ts.update + 1, rng)
         return ts, metrics
 
-    def evaluate(ts: TrainState, rng):
-        """Mean undiscounted return of one episode of the deterministic policy per eval env."""
+    def evaluate(actor_params, obs_stats, rng, num_episodes=alg["num_eval_envs"]):
+        """Undiscounted return of one episode of the deterministic policy in each of
+        `num_episodes` envs."""
+        eval_env = vec_env(num_episodes)
 
         def step(carry, _):
             env_state, ret, alive = carry
-            action = policy(ts.actor_params, ts.obs_stats, eval_env.obs(env_state))
+            action = policy(actor_params, obs_stats, eval_env.obs(env_state))
             env_state, out = eval_env.step(env_state, action)
             ret = ret + alive * out.reward
             alive = alive * ~(out.terminated | out.truncated)
             return (env_state, ret, alive), None
 
-        carry = (eval_env.reset(rng), jnp.zeros(alg["num_eval_envs"]), jnp.ones(alg["num_eval_envs"]))
+        carry = (eval_env.reset(rng), jnp.zeros(num_episodes), jnp.ones(num_episodes))
         (_, ret, _), _ = jax.lax.scan(step, carry, None, episode_length)
-        return ret.mean()
+        return ret
 
     def finite(tree):
         return jnp.all(jnp.asarray([jnp.isfinite(x).all() for x in jax.tree.leaves(tree)]))
 
-    def run_chunk(ts: TrainState):
+    def run_chunk_seed(ts: TrainState):
         ts, m = jax.lax.scan(update_step, ts, None, sizes["updates_per_chunk"])
         rng, k_eval = jax.random.split(ts.rng)
         ts = ts._replace(rng=rng)
         metrics = {k: m[k].mean() for k in ("critic_loss", "actor_loss", "penalty", "q_mean",
                                             "target_mean")}
         metrics.update(
-            eval_return=evaluate(ts, k_eval),
+            eval_return=evaluate(ts.actor_params, ts.obs_stats, k_eval).mean(),
             train_return=m["return_sum"].sum() / m["episodes"].sum(),  # NaN if none ended
             train_episodes=m["episodes"].sum(), sigma=m["sigma"][-1],
             lr=lr(ts.update * alg["num_epochs"] * alg["num_minibatches"]),
@@ -608,22 +630,31 @@ def make_train(config: dict, env=None, episode_length=None, log_fn: Callable | N
         )
         return ts, metrics
 
-    def train(rng):
-        ts = jax.vmap(init)(jax.random.split(rng, config["num_seeds"]))
+    def init(rng) -> TrainState:
+        return jax.vmap(init_seed)(jax.random.split(rng, config["num_seeds"]))
 
+    run_chunk = jax.vmap(run_chunk_seed)
+
+    def train(rng):
         def chunk(ts, i):
-            ts, metrics = jax.vmap(run_chunk)(ts)
+            ts, metrics = run_chunk(ts)
             if log_fn is not None:
                 jax.debug.callback(log_fn, i, metrics, ordered=True)
             return ts, metrics
 
-        return jax.lax.scan(chunk, ts, jnp.arange(sizes["num_chunks"]))
+        return jax.lax.scan(chunk, init(rng), jnp.arange(sizes["num_chunks"]))
 
-    return train
+    return Trainer(sizes, init, run_chunk, train, policy, evaluate, vec_env, env, actor)
+
+
+def make_train(config: dict, env=None, episode_length=None, log_fn: Callable | None = None):
+    """`train(rng) -> (final TrainState per seed, metrics [chunks, seeds])`, jit-able: every
+    chunk in one jitted scan (see make_trainer)."""
+    return make_trainer(config, env, episode_length, log_fn).train
 
 
 # ----------------------------------------------------------------------------------------------
-# Logging, run directory, main
+# Logging, checkpoints and the run directory
 # ----------------------------------------------------------------------------------------------
 
 METRIC_FIELDS = ["seed", "update", "env_steps", "wall_time", "eval_return", "train_return",
@@ -632,6 +663,10 @@ METRIC_FIELDS = ["seed", "update", "env_steps", "wall_time", "eval_return", "tra
 FINITE_CHECKS = [("finite_critic_loss", "critic loss"), ("finite_actor_loss", "actor loss"),
                  ("finite_critic_params", "critic parameters"),
                  ("finite_actor_params", "actor parameters")]
+CHECKPOINT = "checkpoint.safetensors"
+# Settings that may change when a run is resumed: they do not affect what is trained.
+RESUME_FREE = ("mode", "run_dir", "resume", "checkpoint_every", "eval", "video", "wandb",
+               "env.menagerie_path")
 
 
 def count(n: float) -> str:
@@ -642,19 +677,22 @@ def count(n: float) -> str:
 
 
 class RunLogger:
-    """Host-side callback: writes one metrics row per seed per chunk, prints a progress line,
-    logs to wandb if enabled, and stops the run on NaN/Inf after saving what was logged."""
+    """Host-side logger: writes one metrics row per seed per chunk, prints a progress line,
+    logs to wandb if enabled, and stops the run on NaN/Inf after saving what was logged.
+    `rows`: the rows a resumed run keeps (already in metrics.csv, which is then appended to)."""
 
-    def __init__(self, config, sizes, run_dir: Path | None, wandb_run=None, print_fn=print):
+    def __init__(self, config, sizes, run_dir: Path | None, wandb_run=None, print_fn=print,
+                 rows: list | None = None):
         self.config, self.sizes, self.wandb, self.print = config, sizes, wandb_run, print_fn
         self.path = None if run_dir is None else Path(run_dir) / "metrics.csv"
-        self.rows, self.t0 = [], None
-        if self.path is not None:
+        self.rows, self.t0 = list(rows or []), None
+        if self.path is not None and rows is None:
             with open(self.path, "w", newline="") as f:
                 csv.writer(f).writerow(METRIC_FIELDS)
 
-    def start(self):
-        self.t0 = time.time()
+    def start(self, elapsed: float = 0.0):
+        """Start the wall clock, `elapsed` seconds in (a resumed run's time so far)."""
+        self.t0 = time.time() - elapsed
 
     def __call__(self, chunk, metrics):
         chunk = int(chunk)
@@ -696,14 +734,21 @@ class RunLogger:
                 )
 
 
+def read_metrics(path: Path) -> list[dict]:
+    """metrics.csv as a list of rows (numbers as float, seed/update/env_steps as int)."""
+    with open(path, newline="") as f:
+        return [{k: (int(float(v)) if k in ("seed", "update", "env_steps") else float(v))
+                 for k, v in row.items()} for row in csv.DictReader(f)]
+
+
 def flat_arrays(tree, prefix: str) -> dict:
     from flax.traverse_util import flatten_dict
 
     flat = flatten_dict(jax.tree.map(np.asarray, tree), sep="/")
-    return {f"{prefix}/{k}": np.ascontiguousarray(v) for k, v in flat.items()}
+    return {f"{prefix}/{k}": np.array(v) for k, v in flat.items()}
 
 
-def save_final(ts: TrainState, config: dict, run_dir: Path) -> list[Path]:
+def save_params(ts: TrainState, config: dict, run_dir: Path) -> list[Path]:
     """Actor/critic parameters and normaliser statistics, one safetensors file per seed."""
     from flax.core import unfreeze
     from safetensors.numpy import save_file
@@ -717,21 +762,118 @@ def save_final(ts: TrainState, config: dict, run_dir: Path) -> list[Path]:
         for stream, stats in ts.obs_stats.items():
             tensors.update(flat_arrays(seed_i(stats._asdict()), f"obs_norm/{stream}"))
         path = run_dir / f"params_seed{config['seed'] + i}.safetensors"
-        save_file(tensors, str(path))
+        save_file(tensors, str(path.with_suffix(".tmp")))
+        os.replace(path.with_suffix(".tmp"), path)
         paths.append(path)
     return paths
 
 
-def run(config: dict, run_dir: Path) -> dict:
-    """Train with `config`, writing config.yaml, metrics.csv, params and summary.json."""
+def save_checkpoint(ts: TrainState, run_dir: Path, chunks_done: int, update: int,
+                    wall_time: float) -> Path:
+    """Everything needed to continue exactly: the whole TrainState of all seeds (parameters,
+    optimiser states, normaliser statistics, running returns, env states, update counter, RNG),
+    one tensor per leaf named by its path, written atomically; where the run stands goes in the
+    file's metadata."""
+    from safetensors.numpy import save_file
+
+    leaves, _ = jax.tree_util.tree_flatten_with_path(jax.device_get(ts))
+    tensors = {jax.tree_util.keystr(path): np.array(x) for path, x in leaves}
+    meta = dict(chunks_done=chunks_done, update=update, wall_time=wall_time)
+    tmp = run_dir / (CHECKPOINT + ".tmp")
+    save_file(tensors, str(tmp), metadata={k: json.dumps(v) for k, v in meta.items()})
+    os.replace(tmp, run_dir / CHECKPOINT)
+    return run_dir / CHECKPOINT
+
+
+def load_checkpoint(run_dir: Path, template) -> tuple[TrainState, dict]:
+    """The TrainState saved by save_checkpoint, in the structure of `template` (e.g. the
+    jax.eval_shape of init), and the checkpoint's metadata."""
+    from safetensors import safe_open
+
+    paths, treedef = jax.tree_util.tree_flatten_with_path(template)
+    leaves = []
+    with safe_open(str(run_dir / CHECKPOINT), framework="numpy") as f:
+        meta = {k: json.loads(v) for k, v in f.metadata().items()}
+        names = set(f.keys())
+        for path, spec in paths:
+            name = jax.tree_util.keystr(path)
+            x = f.get_tensor(name) if name in names else None
+            if x is None or x.shape != spec.shape or x.dtype != spec.dtype:
+                raise ConfigError(
+                    f"The checkpoint in {run_dir} does not fit this config and code (state "
+                    f"{name} is {'missing' if x is None else f'{x.dtype}{list(x.shape)}'}, "
+                    f"expected {spec.dtype}{list(spec.shape)}).")
+            leaves.append(jax.device_put(x))
+    return jax.tree_util.tree_unflatten(treedef, leaves), meta
+
+
+def config_difference(saved: dict, config: dict) -> str | None:
+    """The first training setting that differs between two configs, or None."""
+    def flat(d, prefix=""):
+        out = {}
+        for k, v in d.items():
+            out.update(flat(v, f"{prefix}{k}.") if isinstance(v, dict) else {f"{prefix}{k}": v})
+        return out
+
+    a, b = flat(saved), flat(config)
+    for key in sorted(set(a) | set(b)):
+        if key in RESUME_FREE or key.split(".")[0] in RESUME_FREE:
+            continue
+        if a.get(key, "<unset>") != b.get(key, "<unset>"):
+            return (f"{key} is {a.get(key, '<unset>')!r} in the run's config.yaml but "
+                    f"{b.get(key, '<unset>')!r} now")
+    return None
+
+
+def prepare_resume(config: dict, run_dir: Path) -> None:
+    """Stop in one sentence unless run_dir holds a checkpoint of this very config."""
     import yaml
 
-    run_dir.mkdir(parents=True, exist_ok=True)
+    if not (run_dir / CHECKPOINT).exists():
+        raise ConfigError(f"Cannot resume {run_dir}: it holds no {CHECKPOINT} (the run stopped "
+                          f"before its first checkpoint), so start it again without resume=true.")
+    saved = yaml.safe_load((run_dir / "config.yaml").read_text())
+    diff = config_difference(saved, config)
+    if diff:
+        raise ConfigError(f"Cannot resume {run_dir}: {diff}, so repeat the original command "
+                          f"line with run_dir=... resume=true.")
+
+
+def truncate_metrics(path: Path, update: int) -> list[dict]:
+    """Keep the metrics rows up to `update` (a run may have logged rows past its last
+    checkpoint before it died); returns the kept rows."""
+    if not path.exists():
+        raise ConfigError(f"Cannot resume: {path} is missing.")
+    header, *lines = path.read_text().splitlines(keepends=True)
+    col = header.strip().split(",").index("update")
+    kept = [line for line in lines if int(float(line.split(",")[col])) <= update]
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(header + "".join(kept))
+    os.replace(tmp, path)
+    return read_metrics(path)
+
+
+def run(config: dict, run_dir: Path, env=None, episode_length=None) -> dict:
+    """Train with `config`, writing config.yaml, metrics.csv, a checkpoint and the latest
+    params every `checkpoint_every` chunks, summary.json and learning_curve.png to run_dir.
+    With config['resume'], continue run_dir's interrupted run from its last checkpoint. A
+    Python loop drives the jitted, seed-vmapped run_chunk; `env` as in make_trainer."""
+    import yaml
+
+    run_dir = Path(run_dir)
     validate(config)
+    resume = bool(config.get("resume"))
+    if resume:
+        prepare_resume(config, run_dir)
+    elif (run_dir / CHECKPOINT).exists():
+        raise ConfigError(f"{run_dir} already holds a run's checkpoint; pass resume=true to "
+                          f"continue it, or choose another run_dir.")
+    run_dir.mkdir(parents=True, exist_ok=True)
     if jax.default_backend() == "cpu":
         print("No GPU found: JAX runs on the CPU, where MJX steps only a few hundred envs/s; "
               "expect full-size runs to take days (running anyway).")
-    (run_dir / "config.yaml").write_text(yaml.safe_dump(config, sort_keys=False))
+    if not resume:
+        (run_dir / "config.yaml").write_text(yaml.safe_dump(config, sort_keys=False))
     wandb_run = None
     if config["wandb"]["mode"] != "disabled":
         try:
@@ -742,41 +884,234 @@ def run(config: dict, run_dir: Path) -> dict:
         wandb_run = wandb.init(project=config["wandb"]["project"], entity=config["wandb"]["entity"],
                                mode=config["wandb"]["mode"], config=config, dir=str(run_dir),
                                name=f"pqn_{config['env']['name']}_s{config['seed']}")
-    sizes = schedule_sizes(config)
-    logger = RunLogger(config, sizes, run_dir, wandb_run)
-    train = make_train(config, log_fn=logger)
+    trainer = make_trainer(config, env, episode_length)
+    sizes = trainer.sizes
     jax.config.update("jax_default_matmul_precision", config["matmul_precision"])
+    rng = jax.random.PRNGKey(config["seed"])
+    ts, rows, start, elapsed = None, None, 0, 0.0
+    if resume:
+        ts, meta = load_checkpoint(run_dir, jax.eval_shape(trainer.init, rng))
+        rows = truncate_metrics(run_dir / "metrics.csv", meta["update"])
+        start, elapsed = meta["chunks_done"], meta["wall_time"]
+        print(f"Resuming {run_dir} after chunk {start}/{sizes['num_chunks']} (update "
+              f"{meta['update']}, {count(meta['update'] * sizes['batch'])} env steps).")
+    logger = RunLogger(config, sizes, run_dir, wandb_run, rows=rows)
     print(f"Compiling ({sizes['num_updates']} updates of {sizes['batch']} env steps, "
           f"{config['num_seeds']} seed(s), {sizes['num_chunks']} evaluations)...")
     t = time.time()
-    compiled = jax.jit(train).lower(jax.random.PRNGKey(config["seed"])).compile()
+    if ts is None:
+        ts = jax.jit(trainer.init)(rng)
+    run_chunk = jax.jit(trainer.run_chunk, donate_argnums=0).lower(ts).compile()
     print(f"Compiled in {time.time() - t:.0f}s; training.")
-    logger.start()
+    logger.start(elapsed)
+    every = config.get("checkpoint_every", 1)
     try:
-        ts, _ = jax.block_until_ready(compiled(jax.random.PRNGKey(config["seed"])))
-    except Exception as e:  # a callback error (e.g. divergence) arrives wrapped by XLA
-        message = str(e)
-        if "Training diverged" in message:
-            first = message[message.index("Training diverged"):].splitlines()[0]
-            raise SystemExit(first) from None
-        raise
+        for chunk in range(start, sizes["num_chunks"]):
+            ts, metrics = run_chunk(ts)
+            logger(chunk, jax.device_get(metrics))
+            done = chunk + 1
+            if done % every == 0 or done == sizes["num_chunks"]:
+                save_checkpoint(ts, run_dir, done, done * sizes["updates_per_chunk"],
+                                time.time() - logger.t0)
+                save_params(ts, config, run_dir)
+    except FloatingPointError as e:  # divergence, after the metrics so far are written
+        raise SystemExit(str(e)) from None
     wall = time.time() - logger.t0
-    save_final(ts, config, run_dir)
     last = [r for r in logger.rows if r["update"] == sizes["num_updates"]]
     finals = np.array([r["eval_return"] for r in last])
+    env_steps = sizes["num_updates"] * sizes["batch"]
     summary = dict(env=config["env"]["name"], seeds=[r["seed"] for r in last],
                    final_eval_return=finals.tolist(), final_eval_mean=float(finals.mean()),
-                   final_eval_std=float(finals.std()), env_steps=sizes["num_updates"] * sizes["batch"],
-                   train_seconds=wall, compile_seconds=logger.t0 - t,
-                   steps_per_second=sizes["num_updates"] * sizes["batch"] * config["num_seeds"] / wall,
+                   final_eval_std=float(finals.std()), env_steps=env_steps,
+                   train_seconds=wall, compile_seconds=logger.t0 + elapsed - t,
+                   steps_per_second=env_steps * config["num_seeds"] / wall,
+                   resumed_at_chunk=start if resume else None,
                    device=str(jax.devices()[0].device_kind), backend=jax.default_backend())
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=2))
+    plot_run(run_dir)
     print(f"Final eval return {summary['final_eval_mean']:.1f} ± {summary['final_eval_std']:.1f} "
           f"({len(finals)} seed(s)) after {wall:.0f}s; outputs in {run_dir}")
     if wandb_run is not None:
         wandb_run.summary.update(summary)
         wandb_run.finish()
     return summary
+
+
+# ----------------------------------------------------------------------------------------------
+# Using a run directory: evaluation, video, ONNX export, learning curve
+# ----------------------------------------------------------------------------------------------
+
+
+def load_run(run_dir: Path, env=None, episode_length=None):
+    """A run directory's config, a Trainer for it (only its nominal envs are used) and the
+    latest parameters per seed: [(seed, actor_params, obs_stats)]."""
+    import yaml
+    from flax.traverse_util import unflatten_dict
+    from safetensors.numpy import load_file
+
+    run_dir = Path(run_dir)
+    if not (run_dir / "config.yaml").exists():
+        raise ConfigError(f"{run_dir} is not a run directory of this script (no config.yaml); "
+                          f"pass run_dir=<a directory that pqn_playground.py trained in>.")
+    config = yaml.safe_load((run_dir / "config.yaml").read_text())
+    files = sorted(run_dir.glob("params_seed*.safetensors"),
+                   key=lambda p: int(p.stem.removeprefix("params_seed")))
+    if not files:
+        raise ConfigError(f"{run_dir} holds no params_seed<N>.safetensors yet (they are written "
+                          f"with every checkpoint).")
+    params = []
+    for path in files:
+        tree = unflatten_dict({tuple(k.split("/")): jnp.asarray(v)
+                               for k, v in load_file(str(path)).items()})
+        stats = {k: RunningStats(**v) for k, v in tree["obs_norm"].items()}
+        params.append((int(path.stem.removeprefix("params_seed")), tree["actor"], stats))
+    config["env"]["randomize"] = False  # no randomised training envs are needed here
+    jax.config.update("jax_default_matmul_precision", config["matmul_precision"])
+    return config, make_trainer(config, env, episode_length), params
+
+
+def evaluate_run(run_dir: Path, episodes: int, env=None, episode_length=None) -> dict:
+    """Mean ± std of the undiscounted return over `episodes` episodes of the deterministic
+    policy, per seed of the run (the nominal task, eval RNG = the seed); writes eval.json."""
+    if not (isinstance(episodes, int) and episodes > 0):
+        raise ConfigError(f"eval.episodes must be a positive integer, got {episodes!r}.")
+    config, trainer, params = load_run(run_dir, env, episode_length)
+    evaluate = jax.jit(trainer.evaluate, static_argnums=3)
+    per_seed = []
+    for seed, actor_params, stats in params:
+        returns = np.asarray(evaluate(actor_params, stats, jax.random.PRNGKey(seed), episodes))
+        per_seed.append(dict(seed=seed, mean=float(returns.mean()), std=float(returns.std()),
+                             returns=returns.tolist()))
+        print(f"[{config['env']['name']}] seed {seed}: eval return {returns.mean():.1f} ± "
+              f"{returns.std():.1f} over {episodes} episodes")
+    means = np.array([r["mean"] for r in per_seed])
+    result = dict(env=config["env"]["name"], episodes=episodes, mean=float(means.mean()),
+                  std_over_seeds=float(means.std()), seeds=per_seed)
+    (Path(run_dir) / "eval.json").write_text(json.dumps(result, indent=2))
+    print(f"Mean over {len(per_seed)} seed(s): {result['mean']:.1f} ± "
+          f"{result['std_over_seeds']:.1f}; written to {Path(run_dir) / 'eval.json'}")
+    return result
+
+
+def use_ffmpeg():
+    """mediapy writes MP4 through an ffmpeg binary: the system's, else imageio-ffmpeg's."""
+    import shutil
+
+    import mediapy
+
+    if shutil.which("ffmpeg") is None:
+        try:
+            import imageio_ffmpeg
+        except ImportError:
+            raise ConfigError("Writing an MP4 needs ffmpeg; pip install 'purejaxql[video]' "
+                              "(imageio-ffmpeg) or install the system's ffmpeg.") from None
+        mediapy.set_ffmpeg(imageio_ffmpeg.get_ffmpeg_exe())
+    return mediapy
+
+
+def record_video(run_dir: Path, seed=None, frames=None, width=640, height=480, camera=None,
+                 env=None, episode_length=None) -> Path:
+    """Render one episode of the deterministic policy of one seed (default: the run's first)
+    with Playground's renderer to video_seed<N>.mp4; `frames` cuts it short. Needs an OpenGL
+    backend: MUJOCO_GL=egl (set by the command line unless given) or MUJOCO_GL=osmesa."""
+    mediapy = use_ffmpeg()
+    config, trainer, params = load_run(run_dir, env, episode_length)
+    chosen = [p for p in params if seed is None or p[0] == seed]
+    if not chosen:
+        raise ConfigError(f"video.seed={seed} is not a seed of {run_dir} (it has "
+                          f"{', '.join(str(p[0]) for p in params)}).")
+    seed, actor_params, stats = chosen[0]
+    venv = trainer.vec_env(1)
+    frames = int(frames or venv.episode_length)
+
+    def step(state, _):
+        state, out = venv.step(state, trainer.policy(actor_params, stats, venv.obs(state)))
+        return state, (state.inner, out.terminated | out.truncated)
+
+    start = jax.jit(venv.reset)(jax.random.PRNGKey(seed))
+    _, (inner, done) = jax.jit(lambda s: jax.lax.scan(step, s, None, frames - 1))(start)
+    done = np.asarray(done[:, 0])
+    steps = int(np.argmax(done)) if done.any() else frames - 1  # the rest is a new episode
+
+    def one(x):  # drop the env axis where there is one (not on MuJoCo Warp's shared buffers)
+        return x[0] if x.ndim and x.shape[0] == 1 else x
+
+    trajectory = [jax.tree.map(one, start.inner)]
+    trajectory += [jax.tree.map(lambda x: one(x[t]), inner) for t in range(steps)]
+    try:
+        images = trainer.env.render(trajectory, height=height, width=width, camera=camera)
+    except Exception as e:
+        raise ConfigError(
+            f"Rendering failed ({type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''}); "
+            f"it needs an OpenGL backend: MUJOCO_GL=egl (an NVIDIA driver, or Mesa's libegl1 and "
+            f"libgl1-mesa-dri) or MUJOCO_GL=osmesa (libosmesa6).") from None
+    path = Path(run_dir) / f"video_seed{seed}.mp4"
+    mediapy.write_video(str(path), images, fps=round(1.0 / float(trainer.env.dt)))
+    print(f"Wrote {len(images)} frames to {path}")
+    return path
+
+
+def export_onnx(run_dir: Path, env=None, episode_length=None) -> list[Path]:
+    """actor_seed<N>.onnx per seed: raw observation [batch, obs] -> deterministic action
+    [batch, act], the observation normalisation folded in (through jax2onnx)."""
+    try:
+        from jax2onnx import to_onnx
+    except ImportError:
+        raise ConfigError("ONNX export needs jax2onnx (and onnxruntime to run the model); "
+                          "pip install 'purejaxql[export]'.") from None
+    config, trainer, params = load_run(run_dir, env, episode_length)
+    paths = []
+    for seed, actor_params, stats in params:
+        def act(obs):
+            return trainer.policy(actor_params, stats, {"actor": obs})
+
+        model = to_onnx(act, [("batch", *stats["actor"].mean.shape)], input_names=["obs"],
+                        output_names=["action"], model_name=f"pqn_actor_{config['env']['name']}")
+        path = Path(run_dir) / f"actor_seed{seed}.onnx"
+        path.write_bytes(model.SerializeToString())
+        paths.append(path)
+        print(f"Wrote {path}")
+    return paths
+
+
+def plot_run(run_dir: Path) -> Path:
+    """learning_curve.png: eval return vs env steps and vs wall-clock, each seed and the mean."""
+    from matplotlib.figure import Figure
+
+    run_dir = Path(run_dir)
+    if not (run_dir / "metrics.csv").exists():
+        raise ConfigError(f"{run_dir} holds no metrics.csv to plot.")
+    rows = read_metrics(run_dir / "metrics.csv")
+    if not rows:
+        raise ConfigError(f"{run_dir / 'metrics.csv'} has no rows yet.")
+    seeds = sorted({r["seed"] for r in rows})
+    updates = sorted({r["update"] for r in rows})
+    table = {(r["seed"], r["update"]): r for r in rows}
+    fig = Figure(figsize=(11, 4), layout="constrained")
+    for ax, x_key, label in zip(fig.subplots(1, 2), ("env_steps", "wall_time"),
+                                ("env steps (per seed)", "wall-clock seconds")):
+        for seed in seeds:
+            mine = [table[(seed, u)] for u in updates if (seed, u) in table]
+            ax.plot([r[x_key] for r in mine], [r["eval_return"] for r in mine], lw=0.8,
+                    alpha=0.5, label=f"seed {seed}")
+        full = [u for u in updates if all((s, u) in table for s in seeds)]
+        ax.plot([table[(seeds[0], u)][x_key] for u in full],
+                [np.mean([table[(s, u)]["eval_return"] for s in seeds]) for u in full],
+                color="black", lw=2, label="mean")
+        ax.set(xlabel=label, ylabel="eval return")
+        ax.grid(alpha=0.3)
+    ax.legend(fontsize="small")
+    task = (read_yaml(run_dir / "config.yaml").get("env") or {}).get("name", run_dir.name)
+    fig.suptitle(f"{task}: deterministic policy, {len(seeds)} seed(s)")
+    path = run_dir / "learning_curve.png"
+    fig.savefig(path, dpi=110)
+    return path
+
+
+def read_yaml(path: Path) -> dict:
+    import yaml
+
+    return (yaml.safe_load(path.read_text()) or {}) if path.exists() else {}
 
 
 def config_from_hydra(cfg) -> dict:
@@ -786,6 +1121,8 @@ def config_from_hydra(cfg) -> dict:
     config["alg"]["total_timesteps"] = int(float(config["alg"]["total_timesteps"]))
     return config
 
+
+MODES = ("train", "eval", "video", "export", "plot")
 
 if __name__ == "__main__":
     import hydra
@@ -797,10 +1134,25 @@ if __name__ == "__main__":
 
         logging.getLogger("jax").setLevel(logging.WARNING)
         config = config_from_hydra(cfg)
+        run_dir = Path(HydraConfig.get().runtime.output_dir)
+        mode = config["mode"]
         try:
-            validate(config)
-            check_env_name(config["env"]["name"], playground_domains())
-            run(config, Path(HydraConfig.get().runtime.output_dir))
+            if mode == "train":
+                config["run_dir"] = str(run_dir)
+                validate(config)
+                check_env_name(config["env"]["name"], playground_domains())
+                run(config, run_dir)
+            elif mode == "eval":
+                evaluate_run(run_dir, config["eval"]["episodes"])
+            elif mode == "video":
+                os.environ.setdefault("MUJOCO_GL", "egl")  # read when mujoco is first imported
+                record_video(run_dir, **config["video"])
+            elif mode == "export":
+                export_onnx(run_dir)
+            elif mode == "plot":
+                print(f"Wrote {plot_run(run_dir)}")
+            else:
+                raise ConfigError(f"mode must be one of {', '.join(MODES)}, got {mode!r}.")
         except ConfigError as e:
             raise SystemExit(str(e)) from None
 

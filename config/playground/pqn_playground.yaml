@@ -23,6 +23,19 @@ matmul_precision: highest   # float32 matmuls; 'default' allows TF32 on NVIDIA G
                             # Playground's maintainers report TF32 can hurt training)
 num_evals: 20               # evaluations of the deterministic policy during training (the last is the final one)
 
+mode: train                 # train | eval | video | export | plot (the last four use an existing run_dir)
+run_dir: runs/pqn_playground/${env.name}/${now:%Y-%m-%d_%H-%M-%S}_s${seed}  # this run's directory
+resume: false               # true: continue the interrupted run in run_dir from its last checkpoint
+checkpoint_every: 1         # evaluation chunks between checkpoints (the last chunk always writes one)
+eval:
+  episodes: 100             # mode=eval: episodes of the deterministic policy per seed
+video:
+  seed: null                # mode=video: which seed of the run (null: its first)
+  frames: null              # frames to render (null: one whole episode)
+  width: 640
+  height: 480
+  camera: null              # a camera of the task's model (null: Playground's default view)
+
 wandb:
   mode: disabled            # disabled | offline | online
   project: purejaxql
@@ -30,9 +43,10 @@ wandb:
 
 hydra:
   run:
-    dir: runs/pqn_playground/${env.name}/${now:%Y-%m-%d_%H-%M-%S}_s${seed}
+    dir: ${run_dir}
   sweep:
     dir: runs/pqn_playground/multirun/${now:%Y-%m-%d_%H-%M-%S}
     subdir: ${env.name}_s${seed}_${hydra.job.num}
+  output_subdir: .hydra/${mode}  # eval/video/... in a run directory keep the training's record
   job:
     chdir: false
