@@ -30,7 +30,6 @@ are copies of pqn_playground.py's.
 
 import csv
 import json
-import sys
 import time
 from functools import partial
 from pathlib import Path
@@ -42,14 +41,20 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
+from omegaconf import OmegaConf
 
 ALGORITHM = "td3_playground"  # the name under which purejaxql.compare groups these runs
 ROOT = Path(__file__).resolve().parent.parent
 CONFIG_DIR = ROOT / "config" / "playground_td3"  # td3_playground.yaml and the TD3 presets alg/*.yaml
-# env/<Task>.yaml is shared with pqn_playground: Hydra finds it through this search path, and the
-# `/alg: <domain>` each task file selects resolves to this script's presets in CONFIG_DIR/alg.
+# The task files env/<Task>.yaml are pqn_playground's: td3_playground.yaml puts their folder on
+# Hydra's search path as file://${purejaxql_root:}/config/playground (this resolver gives the
+# repository root, so any working directory will do), and the `/alg: <domain>` each task file
+# selects then resolves to this script's presets in CONFIG_DIR/alg, searched first.
 ENV_CONFIG_DIR = ROOT / "config" / "playground"
-SEARCHPATH_OVERRIDE = f"hydra.searchpath=[file://{ENV_CONFIG_DIR}]"
+
+
+if not OmegaConf.has_resolver("purejaxql_root"):
+    OmegaConf.register_new_resolver("purejaxql_root", lambda: str(ROOT))
 
 
 class ConfigError(ValueError):
@@ -874,8 +879,6 @@ def run(config: dict, run_dir: Path) -> dict:
 
 
 def config_from_hydra(cfg) -> dict:
-    from omegaconf import OmegaConf
-
     config = OmegaConf.to_container(cfg, resolve=True)
     config["alg"]["total_timesteps"] = int(float(config["alg"]["total_timesteps"]))
     return config
@@ -884,11 +887,6 @@ def config_from_hydra(cfg) -> dict:
 if __name__ == "__main__":
     import hydra
     from hydra.core.hydra_config import HydraConfig
-
-    # The task files config/playground/env/<Task>.yaml are shared with pqn_playground.py; Hydra
-    # takes one config directory, so the other one is added to its search path here.
-    if not any(arg.startswith("hydra.searchpath") for arg in sys.argv[1:]):
-        sys.argv.append(SEARCHPATH_OVERRIDE)
 
     @hydra.main(version_base="1.3", config_path=str(CONFIG_DIR), config_name="td3_playground")
     def main(cfg):

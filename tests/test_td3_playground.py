@@ -17,14 +17,13 @@ from purejaxql import td3_playground as td3
 
 
 def compose(overrides=()):
-    """td3_playground's Hydra config composed as its command line does (with the shared task
-    files on the search path), as a plain dict."""
+    """td3_playground's Hydra config composed as its command line does, as a plain dict (the
+    shared task files come through the search path the config declares)."""
     from hydra import compose as hydra_compose, initialize_config_dir
     from omegaconf import OmegaConf
 
     with initialize_config_dir(config_dir=str(td3.CONFIG_DIR), version_base="1.3"):
-        cfg = hydra_compose(config_name="td3_playground",
-                            overrides=[td3.SEARCHPATH_OVERRIDE, *overrides])
+        cfg = hydra_compose(config_name="td3_playground", overrides=list(overrides))
     config = OmegaConf.to_container(cfg, resolve=False)
     config.pop("hydra", None)
     config["alg"]["total_timesteps"] = int(float(config["alg"]["total_timesteps"]))
@@ -331,7 +330,7 @@ def random_policy_return(env, episodes=64):
 
 PENDULUM = ["alg.num_envs=16", "alg.batch_size=256", "alg.buffer_size=2000", "alg.num_updates=4",
             "alg.actor_hidden=[64,64]", "alg.critic_hidden=[128,128]", "alg.num_eval_envs=32",
-            "alg.total_timesteps=24000", "num_evals=3"]
+            "alg.total_timesteps=16000", "num_evals=2"]
 
 
 def test_learns_pendulum_far_better_than_random():

@@ -1,7 +1,7 @@
 # TD3 on MuJoCo Playground, FastTD3's recipe without its distributional critic.
 #   python purejaxql/td3_playground.py env=CheetahRun [num_seeds=2] [alg.total_timesteps=2e7]
 # `env=<Task>` picks config/playground/env/<Task>.yaml, the task files shared with
-# pqn_playground.py (the script adds config/playground to Hydra's search path). Each task file
+# pqn_playground.py (config/playground is on the search path below). Each task file
 # selects its domain's preset with `/alg: <domain>`, which resolves to this folder's
 # alg/{dm_control,locomotion,manipulation}.yaml (the primary config folder is searched first),
 # and sets the task's env.impl. The few per-task `alg` values in those files were published by
@@ -35,6 +35,8 @@ wandb:
   entity: null
 
 hydra:
+  searchpath:               # ${purejaxql_root:} is the repository root (registered by the script)
+    - file://${purejaxql_root:}/config/playground
   run:
     dir: runs/td3_playground/${env.name}/${now:%Y-%m-%d_%H-%M-%S}_s${seed}
   sweep:
