@@ -811,11 +811,37 @@ def save_final(ts: TrainState, config: dict, run_dir: Path) -> list[Path]:
     return paths
 
 
-def buffer_gib(config: dict, obs_sizes: dict, action_dim: int) -> float:
-    """Replay-buffer memory of all seeds in GiB (float32 obs and next obs, actions, rewards)."""
-    alg = config["alg"]
-    per_step = 4 * (2 * sum(obs_sizes.values()) + action_dim + 1) + 2
-    return config["num_seeds"] * alg["num_envs"] * alg["buffer_size"] * per_step / 2**30
+def plot_run(run_dir: Path) -> Path:
+    """learning_curve.png (as pqn_playground writes it): eval return vs env steps and vs
+    wall-clock, each seed and the mean."""
+    import yaml
+    from matplotlib.figure import Figure
+
+    run_dir = Path(run_dir)
+    with open(run_dir / "metrics.csv", newline="") as f:
+        rows = [{k: float(v) for k, v in r.items()} for r in csv.DictReader(f)]
+    seeds = sorted({r["seed"] for r in rows})
+    updates = sorted({r["update"] for r in rows})
+    table = {(r["seed"], r["update"]): r for r in rows}
+    fig = Figure(figsize=(11, 4), layout="constrained")
+    for ax, x_key, label in zip(fig.subplots(1, 2), ("env_steps", "wall_time"),
+                                ("env steps (per seed)", "wall-clock seconds")):
+        for seed in seeds:
+            mine = [table[(seed, u)] for u in updates if (seed, u) in table]
+            ax.plot([r[x_key] for r in mine], [r["eval_return"] for r in mine], lw=0.8,
+                    alpha=0.5, label=f"seed {seed:.0f}")
+        full = [u for u in updates if all((s, u) in table for s in seeds)]
+        ax.plot([table[(seeds[0], u)][x_key] for u in full],
+                [np.mean([table[(s, u)]["eval_return"] for s in seeds]) for u in full],
+                color="black", lw=2, label="mean")
+        ax.set(xlabel=label, ylabel="eval return")
+        ax.grid(alpha=0.3)
+    ax.legend(fontsize="small")
+    task = (yaml.safe_load((run_dir / "config.yaml").read_text())["env"])["name"]
+    fig.suptitle(f"{task}: TD3, deterministic policy, {len(seeds)} seed(s)")
+    path = run_dir / "learning_curve.png"
+    fig.savefig(path, dpi=110)
+    return path
 
 
 def run(config: dict, run_dir: Path) -> dict:
@@ -870,6 +896,7 @@ def run(config: dict, run_dir: Path) -> dict:
                    steps_per_second=sizes["num_updates"] * sizes["batch"] * config["num_seeds"] / wall,
                    device=str(jax.devices()[0].device_kind), backend=jax.default_backend())
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=2))
+    plot_run(run_dir)
     print(f"Final eval return {summary['final_eval_mean']:.1f} ± {summary['final_eval_std']:.1f} "
           f"({len(finals)} seed(s)) after {wall:.0f}s; outputs in {run_dir}")
     if wandb_run is not None:

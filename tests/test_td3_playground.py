@@ -352,7 +352,8 @@ def test_dm_control_cartpole_run_directory_is_read_by_compare_as_its_own_algorit
     td3_dir = tmp_path / "td3_out"
     summary = td3.run(config, td3_dir)
     assert {p.name for p in td3_dir.iterdir()} >= {"config.yaml", "metrics.csv", "summary.json",
-                                                  "params_seed0.safetensors", "params_seed1.safetensors"}
+                                                  "params_seed0.safetensors", "params_seed1.safetensors",
+                                                  "learning_curve.png"}
     rows = (td3_dir / "metrics.csv").read_text().splitlines()
     assert rows[0] == ",".join(td3.METRIC_FIELDS) and len(rows) == 1 + 2 * 2
     assert json.loads((td3_dir / "summary.json").read_text())["env_steps"] == 64
