@@ -180,17 +180,23 @@ def playground_ppo_params(env_name: str, domain: str, impl: str | None = None) -
     return module.brax_ppo_config(env_name, impl).to_dict()
 
 
-def brax_defaults() -> dict:
-    """Brax's own defaults: ppo.train's keyword defaults, network_factory from make_ppo_networks."""
+def _brax_functions():
     from brax.training.agents.ppo import networks as ppo_networks
     from brax.training.agents.ppo import train as ppo
+
+    return ppo.train, ppo_networks.make_ppo_networks
+
+
+def brax_defaults() -> dict:
+    """Brax's own defaults: ppo.train's keyword defaults, network_factory from make_ppo_networks."""
 
     def defaults(fn):
         return {k: p.default for k, p in inspect.signature(fn).parameters.items()
                 if p.default is not inspect.Parameter.empty}
 
-    out = defaults(ppo.train)
-    out["network_factory"] = defaults(ppo_networks.make_ppo_networks)
+    train, make_networks = _brax_functions()
+    out = defaults(train)
+    out["network_factory"] = defaults(make_networks)
     return out
 
 
@@ -214,33 +220,28 @@ def resolve_ppo(config: dict, domain: str | None) -> tuple[dict, str, list[str]]
     else:
         tuned = playground_ppo_params(config["env"]["name"], domain, config["env"].get("impl"))
         source = playground_source(config["env"]["name"], domain)
-    ppo, overridden = {}, []
-    for key in dict.fromkeys([*requested, *tuned]):
-        if key == "network_factory":
-            continue
-        if requested.get(key) is not None:
-            ppo[key] = requested[key]
-            overridden.append(key)
-        elif key in tuned:
-            ppo[key] = tuned[key]
-        elif key in brax:
-            ppo[key] = brax[key]
-        else:
-            raise ConfigError(f"ppo.{key} is not an argument of Brax's ppo.train.")
-    net_requested = requested.get("network_factory") or {}
-    net_tuned = tuned.get("network_factory") or {}
-    net = {}
-    for key in dict.fromkeys([*net_requested, *net_tuned]):
-        if net_requested.get(key) is not None:
-            net[key] = net_requested[key]
-            overridden.append(f"network_factory.{key}")
-        elif key in net_tuned:
-            net[key] = net_tuned[key]
-        elif key in brax["network_factory"]:
-            net[key] = brax["network_factory"][key]
-        else:
-            raise ConfigError(f"ppo.network_factory.{key} is not an argument of Brax's "
-                              f"make_ppo_networks.")
+    train, make_networks = _brax_functions()
+
+    def merge(requested, tuned, defaults, valid, prefix):
+        out, overridden = {}, []
+        for key in dict.fromkeys([*requested, *tuned]):
+            if key == "network_factory" and not prefix:
+                continue
+            if key not in valid:
+                raise ConfigError(f"ppo.{prefix}{key} is not an argument of Brax's "
+                                  f"{'make_ppo_networks' if prefix else 'ppo.train'}.")
+            if requested.get(key) is not None:
+                out[key] = requested[key]
+                overridden.append(prefix + key)
+            else:  # None: a required argument (num_timesteps) nobody set, caught by validate_ppo
+                out[key] = tuned[key] if key in tuned else defaults.get(key)
+        return out, overridden
+
+    ppo, overridden = merge(requested, tuned, brax, inspect.signature(train).parameters, "")
+    net, net_overridden = merge(requested.get("network_factory") or {},
+                                tuned.get("network_factory") or {}, brax["network_factory"],
+                                inspect.signature(make_networks).parameters, "network_factory.")
+    overridden += net_overridden
     ppo["network_factory"] = net
     if ppo.get("num_timesteps") is not None:
         ppo["num_timesteps"] = int(float(ppo["num_timesteps"]))
@@ -468,9 +469,45 @@ def save_params(params, path: Path) -> Path:
     return path
 
 
+def plot_run(run_dir: Path) -> Path:
+    """learning_curve.png: eval return vs env steps and vs wall-clock, each seed and the mean."""
+    from matplotlib.figure import Figure
+
+    run_dir = Path(run_dir)
+    with open(run_dir / "metrics.csv", newline="") as f:
+        rows = [{k: float(v) for k, v in r.items()} for r in csv.DictReader(f)]
+    seeds = sorted({r["seed"] for r in rows})
+    steps = sorted({r["env_steps"] for r in rows})
+    table = {(r["seed"], r["env_steps"]): r for r in rows}
+    fig = Figure(figsize=(11, 4), layout="constrained")
+    for ax, x_key, label in zip(fig.subplots(1, 2), ("env_steps", "wall_time"),
+                                ("env steps (per seed)", "wall-clock seconds")):
+        for seed in seeds:
+            mine = [table[(seed, s)] for s in steps if (seed, s) in table]
+            ax.plot([r[x_key] for r in mine], [r["eval_return"] for r in mine], lw=0.8,
+                    alpha=0.5, label=f"seed {seed:.0f}")
+        full = [s for s in steps if all((seed, s) in table for seed in seeds)]
+        ax.plot([np.mean([table[(seed, s)][x_key] for seed in seeds]) for s in full],
+                [np.mean([table[(seed, s)]["eval_return"] for seed in seeds]) for s in full],
+                color="black", lw=2, label="mean")
+        ax.set(xlabel=label, ylabel="eval return")
+        ax.grid(alpha=0.3)
+    ax.legend(fontsize="small")
+    import yaml
+
+    config = yaml.safe_load((run_dir / "config.yaml").read_text()) or {}
+    policy = "deterministic" if (config.get("ppo") or {}).get("deterministic_eval") else "stochastic"
+    fig.suptitle(f"{config.get('env', {}).get('name', run_dir.name)}: Brax PPO, {policy} "
+                 f"policy, {len(seeds)} seed(s)")
+    path = run_dir / "learning_curve.png"
+    fig.savefig(path, dpi=110)
+    return path
+
+
 def run(config: dict, run_dir: Path, env=None, randomizer=None) -> dict:
-    """Train `num_seeds` seeds one after another; write config.yaml, metrics.csv, params and
-    summary.json into run_dir. `env` replaces the Playground task (see make_train)."""
+    """Train `num_seeds` seeds one after another; write config.yaml, metrics.csv, params,
+    summary.json and learning_curve.png into run_dir. `env` replaces the Playground task (see
+    make_train)."""
     import yaml
 
     run_dir = Path(run_dir)
@@ -537,6 +574,7 @@ def run(config: dict, run_dir: Path, env=None, randomizer=None) -> dict:
                    device=str(jax.devices()[0].device_kind), backend=jax.default_backend(),
                    hyperparameters=source)
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=2))
+    plot_run(run_dir)
     print(f"Final eval return {summary['final_eval_mean']:.1f} ± {summary['final_eval_std']:.1f} "
           f"({len(finals)} seed(s)) after {wall:.0f}s of training; outputs in {run_dir}")
     if wandb_run is not None:
@@ -561,8 +599,10 @@ if __name__ == "__main__":
 
         logging.getLogger("jax").setLevel(logging.WARNING)
         config = config_from_hydra(cfg)
+        run_dir = Path(HydraConfig.get().runtime.output_dir)
+        config["run_dir"] = str(run_dir)
         try:
-            run(config, Path(HydraConfig.get().runtime.output_dir))
+            run(config, run_dir)
         except ConfigError as e:
             raise SystemExit(str(e)) from None
 

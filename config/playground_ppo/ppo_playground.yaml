@@ -23,6 +23,7 @@ env:
 seed: 0
 num_seeds: 1                # seeds seed, seed+1, ... trained one after another (Brax's trainer takes one seed)
 matmul_precision: highest   # float32 matmuls; 'default' allows TF32 on NVIDIA GPUs
+run_dir: runs/ppo_playground/${env.name}/${now:%Y-%m-%d_%H-%M-%S}_s${seed}  # this run's directory
 
 ppo:                        # null: Playground's tuned value for the task, else Brax's default
   num_timesteps: null       # Brax rounds this up to whole training steps per evaluation (see README)
@@ -62,7 +63,7 @@ wandb:
 
 hydra:
   run:
-    dir: runs/ppo_playground/${env.name}/${now:%Y-%m-%d_%H-%M-%S}_s${seed}
+    dir: ${run_dir}
   sweep:
     dir: runs/ppo_playground/multirun/${now:%Y-%m-%d_%H-%M-%S}
     subdir: ${env.name}_s${seed}_${hydra.job.num}
