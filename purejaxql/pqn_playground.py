@@ -12,12 +12,16 @@ deterministic actor pi(s) is trained jointly with the critic Q(s, a), DDPG-style
 
 The file reads top to bottom: presets and validation, networks, running normalisers, the
 environment wrapper (auto-reset that keeps the true final observation), Q(lambda) targets,
-losses, `make_train` (one jitted function: lax.scan over updates, inside it the rollout scan,
-the target scan and epochs x minibatches scans, vmapped over seeds), logging and `main`.
+losses, `make_trainer` (`init`, and `run_chunk`: one evaluation chunk as a lax.scan over updates,
+inside it the rollout scan, the target scan and epochs x minibatches scans, vmapped over seeds),
+logging and checkpoints, `run` (a Python loop over chunks that checkpoints between them and can
+resume), the modes that use a run directory (eval, video, ONNX export, learning curve) and `main`.
 
     python purejaxql/pqn_playground.py env=CheetahRun
     python purejaxql/pqn_playground.py env=WalkerRun num_seeds=5
     python purejaxql/pqn_playground.py -m env=CheetahRun,HopperHop seed=0,1,2
+    python purejaxql/pqn_playground.py env=CheetahRun run_dir=runs/x resume=true
+    python purejaxql/pqn_playground.py mode=eval|video|export|plot run_dir=runs/x
 """
 
 import csv

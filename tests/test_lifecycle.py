@@ -190,7 +190,7 @@ def gl_backend():
     probe = ("import mujoco; m = mujoco.MjModel.from_xml_string('<mujoco><worldbody><geom "
              "size=\"1\"/></worldbody></mujoco>'); mujoco.Renderer(m, 8, 8).render()")
     for backend in ("egl", "osmesa"):
-        env = dict(os.environ, MUJOCO_GL=backend, PYOPENGL_PLATFORM=backend)
+        env = dict(os.environ, MUJOCO_GL=backend)
         if subprocess.run([sys.executable, "-c", probe], env=env, capture_output=True,
                           timeout=120).returncode == 0:
             return backend
@@ -212,7 +212,7 @@ def test_video_of_a_dm_control_run(tmp_path):
     ts = jax.jit(pqn.make_trainer(config).init)(jax.random.PRNGKey(0))
     (tmp_path / "config.yaml").write_text(yaml.safe_dump(config))
     pqn.save_params(ts, config, tmp_path)
-    env = dict(os.environ, MUJOCO_GL=backend, PYOPENGL_PLATFORM=backend)
+    env = dict(os.environ, MUJOCO_GL=backend)
     out = subprocess.run([sys.executable, "-m", "purejaxql.pqn_playground", "mode=video",
                           f"run_dir={tmp_path}", "video.frames=6", "video.width=96",
                           "video.height=64"], env=env, capture_output=True, text=True,
