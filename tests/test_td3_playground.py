@@ -3,13 +3,11 @@ NumPy references, the replay buffer as the script uses it, config and error hand
 on gymnax Pendulum, and a real DM Control run read back by purejaxql.compare."""
 
 import json
-from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from conftest import ROOT
 from envs import CounterEnv, DictPointMass, GymnaxPendulum, NaNRewardEnv
 
 from purejaxql import compare
