@@ -745,6 +745,12 @@ def read_metrics(path: Path) -> list[dict]:
                  for k, v in row.items()} for row in csv.DictReader(f)]
 
 
+def read_yaml(path: Path) -> dict:
+    import yaml
+
+    return (yaml.safe_load(path.read_text()) or {}) if path.exists() else {}
+
+
 def flat_arrays(tree, prefix: str) -> dict:
     from flax.traverse_util import flatten_dict
 
@@ -831,13 +837,10 @@ def config_difference(saved: dict, config: dict) -> str | None:
 
 def prepare_resume(config: dict, run_dir: Path) -> None:
     """Stop in one sentence unless run_dir holds a checkpoint of this very config."""
-    import yaml
-
     if not (run_dir / CHECKPOINT).exists():
         raise ConfigError(f"Cannot resume {run_dir}: it holds no {CHECKPOINT} (the run stopped "
                           f"before its first checkpoint), so start it again without resume=true.")
-    saved = yaml.safe_load((run_dir / "config.yaml").read_text())
-    diff = config_difference(saved, config)
+    diff = config_difference(read_yaml(run_dir / "config.yaml"), config)
     if diff:
         raise ConfigError(f"Cannot resume {run_dir}: {diff}, so repeat the original command "
                           f"line with run_dir=... resume=true.")
@@ -949,7 +952,6 @@ def run(config: dict, run_dir: Path, env=None, episode_length=None) -> dict:
 def load_run(run_dir: Path, env=None, episode_length=None):
     """A run directory's config, a Trainer for it (only its nominal envs are used) and the
     latest parameters per seed: [(seed, actor_params, obs_stats)]."""
-    import yaml
     from flax.traverse_util import unflatten_dict
     from safetensors.numpy import load_file
 
@@ -957,7 +959,7 @@ def load_run(run_dir: Path, env=None, episode_length=None):
     if not (run_dir / "config.yaml").exists():
         raise ConfigError(f"{run_dir} is not a run directory of this script (no config.yaml); "
                           f"pass run_dir=<a directory that pqn_playground.py trained in>.")
-    config = yaml.safe_load((run_dir / "config.yaml").read_text())
+    config = read_yaml(run_dir / "config.yaml")
     files = sorted(run_dir.glob("params_seed*.safetensors"),
                    key=lambda p: int(p.stem.removeprefix("params_seed")))
     if not files:
@@ -1110,12 +1112,6 @@ def plot_run(run_dir: Path) -> Path:
     path = run_dir / "learning_curve.png"
     fig.savefig(path, dpi=110)
     return path
-
-
-def read_yaml(path: Path) -> dict:
-    import yaml
-
-    return (yaml.safe_load(path.read_text()) or {}) if path.exists() else {}
 
 
 def config_from_hydra(cfg) -> dict:
