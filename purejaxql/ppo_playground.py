@@ -598,6 +598,7 @@ if __name__ == "__main__":
         import logging
 
         logging.getLogger("jax").setLevel(logging.WARNING)
+        logging.getLogger("absl").setLevel(logging.WARNING)  # Brax logs every metrics dict at INFO
         config = config_from_hydra(cfg)
         run_dir = Path(HydraConfig.get().runtime.output_dir)
         config["run_dir"] = str(run_dir)
