@@ -8,6 +8,12 @@ seed: 0
 num_seeds: 1                # seeds vmapped in one jit (seed, seed+1, ...)
 num_evals: 20               # greedy evaluations during training (the last is the final one)
 
+parallel:                   # several GPUs (one device: the same code on a one-device mesh)
+  mode: data                # data: split each seed's envs over the devices, average gradients;
+                            # seeds: put the vmapped seeds on different devices
+  num_devices: null         # null: all devices (jax.devices()); an int: the first that many
+  distributed: false        # multi-host: call jax.distributed.initialize() first (see README)
+
 wandb:
   mode: disabled            # disabled | offline | online
   project: purejaxql

@@ -16,9 +16,16 @@ and schedules, `make_train` (one jitted function: lax.scan over evaluation chunk
 vmapped over seeds of a lax.scan over updates -- rollout scan, target scan, epochs x minibatches
 scans -- then a greedy evaluation on separate envs), logging and `main`.
 
+Several devices (`parallel.mode`): `data` splits every seed's envs over the devices with
+shard_map, each device rolls out and computes targets for its envs, and gradients (and the
+logged statistics) are averaged across devices, so all devices hold identical parameters and
+the result equals a one-device run of the same global batch; `seeds` places the vmapped seeds
+on different devices instead. One device runs the same code on a one-device mesh.
+
     python purejaxql/pqn_minatar.py env=Breakout-MinAtar
     python purejaxql/pqn_minatar.py env=Asterix-MinAtar num_seeds=10 alg.lr=1e-3
     python purejaxql/pqn_minatar.py -m env=Breakout-MinAtar,Freeway-MinAtar seed=0,1,2
+    python purejaxql/pqn_minatar.py parallel.mode=seeds num_seeds=8   # seeds over all GPUs
 """
 
 import csv
@@ -33,9 +40,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
+from jax.sharding import Mesh, PartitionSpec as P
 
 CONFIG_DIR = Path(__file__).resolve().parent.parent / "config"
 GAMES = ("Breakout-MinAtar", "Asterix-MinAtar", "Freeway-MinAtar", "SpaceInvaders-MinAtar")
+AXIS = "devices"  # the mesh axis the envs (parallel.mode=data) or the seeds (=seeds) are split over
 
 
 class ConfigError(ValueError):
@@ -80,6 +89,58 @@ def validate(config: dict) -> None:
         )
     if not 0.0 < alg["eps_decay_fraction"] <= 1.0:
         raise ConfigError("alg.eps_decay_fraction must lie in (0, 1].")
+    if config["parallel"]["mode"] not in ("data", "seeds"):
+        raise ConfigError(
+            f"parallel.mode must be 'data' or 'seeds', got {config['parallel']['mode']!r}."
+        )
+
+
+def select_devices(config: dict) -> list:
+    """The devices to train on (parallel.num_devices of them, all if null), checked against the
+    sizes they must divide, in one sentence, before anything is compiled."""
+    par, alg = config["parallel"], config["alg"]
+    available = jax.devices()
+    n = len(available) if par["num_devices"] is None else par["num_devices"]
+    if not (isinstance(n, int) and 1 <= n <= len(available)):
+        raise ConfigError(f"parallel.num_devices = {n!r} but {len(available)} device(s) are "
+                          f"available; pick 1..{len(available)} or null for all.")
+    if par["mode"] == "seeds" and config["num_seeds"] % n:
+        raise ConfigError(f"parallel.mode=seeds needs num_seeds ({config['num_seeds']}) divisible "
+                          f"by the {n} devices; change num_seeds or parallel.num_devices.")
+    if par["mode"] == "data":
+        local_batch = alg["num_envs"] * alg["num_steps"] // n
+        for what, size in (("alg.num_envs", alg["num_envs"]),
+                           ("alg.num_eval_envs", alg["num_eval_envs"])):
+            if size % n:
+                raise ConfigError(f"parallel.mode=data splits the envs over {n} devices, so {what} "
+                                  f"({size}) must be divisible by {n}.")
+        if local_batch % alg["num_minibatches"]:
+            raise ConfigError(
+                f"parallel.mode=data with {n} devices gives each device {local_batch} env steps "
+                f"per update, not divisible by alg.num_minibatches = {alg['num_minibatches']}.")
+    return available[:n]
+
+
+class EnvSplit(NamedTuple):
+    """Which envs of a global batch of `size * count` this device holds: the slice
+    [i * size, (i + 1) * size) on device i of the mesh axis AXIS (all of them when count == 1).
+    Random draws are made for the global batch and then sliced, so an env's actions and resets do
+    not depend on how the envs are split over devices."""
+
+    size: int  # envs on this device
+    count: int = 1  # devices the envs are split over
+
+    @property
+    def total(self) -> int:
+        return self.size * self.count
+
+    def local(self, x):
+        if self.count == 1:
+            return x
+        return jax.lax.dynamic_slice_in_dim(x, jax.lax.axis_index(AXIS) * self.size, self.size)
+
+    def device_key(self, rng):  # a different key on each device holding part of the envs
+        return rng if self.count == 1 else jax.random.fold_in(rng, jax.lax.axis_index(AXIS))
 
 
 def make_game(name: str):
@@ -142,22 +203,28 @@ class Step(NamedTuple):
 
 
 class VecEnv:
-    """Batched reset/step over `num_envs` copies of a gymnax env, observations as float32."""
+    """Batched reset/step over `num_envs` copies of a gymnax env, observations as float32.
+    With `split` (data-parallel), this device's part of `split.total` envs."""
 
-    def __init__(self, env, params, num_envs: int):
-        self.env, self.params, self.num_envs = env, params, num_envs
+    def __init__(self, env, params, num_envs: int, split: EnvSplit | None = None):
+        self.env, self.params = env, params
+        self.split = split or EnvSplit(num_envs)
+        self.num_envs = self.split.size
         self.max_steps = int(params.max_steps_in_episode)
         self._reset = jax.vmap(env.reset_env, in_axes=(0, None))
         self._step = jax.vmap(env.step_env, in_axes=(0, 0, 0, None))
 
+    def keys(self, rng):  # one key per env of the global batch, this device's slice
+        return self.split.local(jax.random.split(rng, self.split.total))
+
     def reset(self, rng) -> EnvState:
-        obs, inner = self._reset(jax.random.split(rng, self.num_envs), self.params)
+        obs, inner = self._reset(self.keys(rng), self.params)
         zeros = jnp.zeros(self.num_envs)
         return EnvState(inner, obs.astype(jnp.float32), zeros.astype(jnp.int32), zeros)
 
     def step(self, state: EnvState, action, rng) -> tuple[EnvState, Step]:
         k_step, k_reset = jax.random.split(rng)
-        out = self._step(jax.random.split(k_step, self.num_envs), state.inner, action, self.params)
+        out = self._step(self.keys(k_step), state.inner, action, self.params)
         # gymnax 1.0.1's MinAtar step_env returns (obs, state, reward, terminated, info), where
         # `terminated` is the game's own end and excludes the time limit; some gymnax versions
         # return (obs, state, reward, terminated, truncated, info) instead.
@@ -170,7 +237,7 @@ class VecEnv:
         truncated = ((steps >= self.max_steps) | env_truncated) & ~terminated
         done = terminated | truncated
         ep_return = state.ep_return + reward
-        reset_obs, reset_inner = self._reset(jax.random.split(k_reset, self.num_envs), self.params)
+        reset_obs, reset_inner = self._reset(self.keys(k_reset), self.params)
 
         def where_done(a, b):
             return jnp.where(done.reshape(done.shape + (1,) * (a.ndim - 1)), a, b)
@@ -236,13 +303,15 @@ def epsilon(progress, start, end, decay_fraction):
     return start + (end - start) * jnp.clip(progress / decay_fraction, 0.0, 1.0)
 
 
-def eps_greedy(rng, q_values, eps):
-    """Per row of q_values [N, A]: a uniformly random action with probability eps, else argmax."""
+def eps_greedy(rng, q_values, eps, split: EnvSplit | None = None):
+    """Per row of q_values [N, A]: a uniformly random action with probability eps, else argmax.
+    With `split`, q_values are this device's rows of the global batch (see EnvSplit)."""
     k_explore, k_action = jax.random.split(rng)
     n, num_actions = q_values.shape
-    random_action = jax.random.randint(k_action, (n,), 0, num_actions)
-    return jnp.where(jax.random.uniform(k_explore, (n,)) < eps, random_action,
-                     jnp.argmax(q_values, axis=-1))
+    split = split or EnvSplit(n)
+    random_action = split.local(jax.random.randint(k_action, (split.total,), 0, num_actions))
+    explore = split.local(jax.random.uniform(k_explore, (split.total,))) < eps
+    return jnp.where(explore, random_action, jnp.argmax(q_values, axis=-1))
 
 
 # ----------------------------------------------------------------------------------------------
@@ -290,8 +359,21 @@ def make_train(config: dict, log_fn: Callable | None = None, env=None):
     game, game_params = make_game(config["env"]) if env is None else env
     sizes = schedule_sizes(config)
     num_envs, num_steps = alg["num_envs"], alg["num_steps"]
-    train_env = VecEnv(game, game_params, num_envs)
-    eval_env = VecEnv(game, game_params, alg["num_eval_envs"])
+
+    # Devices: a 1-D mesh. parallel.mode=data splits each seed's envs over it (EnvSplit) and
+    # averages gradients over the devices; parallel.mode=seeds splits the seeds instead.
+    devices = select_devices(config)
+    mesh = Mesh(np.array(devices), (AXIS,))
+    split_envs = config["parallel"]["mode"] == "data"
+    n_split = len(devices) if split_envs else 1
+    split = EnvSplit(num_envs // n_split, n_split)
+    train_env = VecEnv(game, game_params, num_envs, split)
+    eval_env = VecEnv(game, game_params, alg["num_eval_envs"],
+                      EnvSplit(alg["num_eval_envs"] // n_split, n_split))
+    local_batch = sizes["batch"] // n_split
+
+    def across_devices(x, op=jax.lax.pmean):  # data-parallel: combine the devices' envs
+        return op(x, AXIS) if split_envs else x
     num_actions = game.action_space(game_params).n
     obs_shape = game.observation_space(game_params).shape
 
@@ -313,7 +395,7 @@ def make_train(config: dict, log_fn: Callable | None = None, env=None):
         # 1. Rollout: num_steps steps in num_envs envs with the epsilon-greedy policy.
         def env_step(env_state, rng):
             k_act, k_env = jax.random.split(rng)
-            action = eps_greedy(k_act, network.apply(ts.params, env_state.obs), eps)
+            action = eps_greedy(k_act, network.apply(ts.params, env_state.obs), eps, split)
             next_state, out = train_env.step(env_state, action, k_env)
             return next_state, Transition(env_state.obs, action, out.reward, out.next_obs,
                                           out.terminated, out.truncated, out.episode_return)
@@ -326,7 +408,9 @@ def make_train(config: dict, log_fn: Callable | None = None, env=None):
                                   alg["truncation"])
         done = traj.terminated | traj.truncated
 
-        # 3. Several epochs of shuffled minibatch updates.
+        # 3. Several epochs of shuffled minibatch updates. Data-parallel: each device shuffles
+        # its own envs' steps, and the mean of the devices' minibatch gradients (equal-sized
+        # minibatches) is the gradient of the global minibatch.
         def loss_fn(params, mb):
             loss, q = td_loss(network.apply(params, mb["obs"]), mb["action"], mb["target"])
             return loss, q.mean()
@@ -334,14 +418,15 @@ def make_train(config: dict, log_fn: Callable | None = None, env=None):
         def minibatch_step(carry, mb):
             params, opt_state = carry
             (loss, q_mean), grads = jax.value_and_grad(loss_fn, has_aux=True)(params, mb)
+            (loss, q_mean), grads = across_devices(((loss, q_mean), grads))
             updates, opt_state = tx.update(grads, opt_state, params)
             return (optax.apply_updates(params, updates), opt_state), (loss, q_mean)
 
         batch = {"obs": traj.obs, "action": traj.action, "target": targets}
-        batch = jax.tree.map(lambda x: x.reshape((sizes["batch"],) + x.shape[2:]), batch)
+        batch = jax.tree.map(lambda x: x.reshape((local_batch,) + x.shape[2:]), batch)
 
         def epoch(carry, rng):
-            perm = jax.random.permutation(rng, sizes["batch"])
+            perm = jax.random.permutation(split.device_key(rng), local_batch)
             mbs = jax.tree.map(
                 lambda x: x[perm].reshape((alg["num_minibatches"], -1) + x.shape[1:]), batch)
             return jax.lax.scan(minibatch_step, carry, mbs)
@@ -349,8 +434,10 @@ def make_train(config: dict, log_fn: Callable | None = None, env=None):
         (params, opt_state), (loss, q_mean) = jax.lax.scan(
             epoch, (ts.params, ts.opt_state), jax.random.split(k_perm, alg["num_epochs"]))
 
-        metrics = dict(td_loss=loss.mean(), q_mean=q_mean.mean(), target_mean=targets.mean(),
-                       epsilon=eps, episodes=done.sum(), return_sum=traj.episode_return.sum())
+        metrics = dict(td_loss=loss.mean(), q_mean=q_mean.mean(),
+                       target_mean=across_devices(targets.mean()), epsilon=eps,
+                       episodes=across_devices(done.sum(), jax.lax.psum),
+                       return_sum=across_devices(traj.episode_return.sum(), jax.lax.psum))
         return TrainState(params, opt_state, env_state, ts.update + 1, rng), metrics
 
     def evaluate(params, rng):
@@ -370,10 +457,10 @@ def make_train(config: dict, log_fn: Callable | None = None, env=None):
             return env_state, ret, alive, t + 1, rng
 
         rng, k_reset = jax.random.split(rng)
-        n = alg["num_eval_envs"]
+        n = eval_env.num_envs
         carry = (eval_env.reset(k_reset), jnp.zeros(n), jnp.ones(n, bool), jnp.asarray(0), rng)
         _, ret, _, _, _ = jax.lax.while_loop(cond, body, carry)
-        return ret.mean()
+        return across_devices(ret.mean())
 
     def finite(tree):
         return jnp.all(jnp.asarray([jnp.isfinite(x).all() for x in jax.tree.leaves(tree)]))
@@ -393,11 +480,25 @@ def make_train(config: dict, log_fn: Callable | None = None, env=None):
         )
         return ts, metrics
 
+    # Where the [seeds, ...] arrays live: data-parallel, everything is replicated but the env
+    # states, split along their env axis; seeds-parallel, every array is split along its seeds.
+    if split_envs:
+        state_spec = TrainState(P(), P(), P(None, AXIS), P(), P())
+        seed_spec = metric_spec = P()
+    else:
+        state_spec = seed_spec = metric_spec = P(AXIS)
+    # check_vma=False: JAX need not track which values differ between devices (env states mix
+    # per-device and constant leaves); that the replicated outputs (parameters, metrics) agree
+    # follows from averaging gradients and statistics, and tests/test_parallel.py checks it.
+    shard = partial(jax.shard_map, mesh=mesh, check_vma=False)
+    init_all = shard(jax.vmap(init), in_specs=(seed_spec,), out_specs=state_spec)
+    chunk_all = shard(jax.vmap(run_chunk), in_specs=(state_spec,), out_specs=(state_spec, metric_spec))
+
     def train(rng):
-        ts = jax.vmap(init)(jax.random.split(rng, config["num_seeds"]))
+        ts = init_all(jax.random.split(rng, config["num_seeds"]))
 
         def chunk(ts, i):
-            ts, metrics = jax.vmap(run_chunk)(ts)
+            ts, metrics = chunk_all(ts)
             if log_fn is not None:
                 jax.debug.callback(log_fn, i, metrics, ordered=True)
             return ts, metrics
@@ -484,9 +585,12 @@ def save_final(ts: TrainState, config: dict, run_dir: Path) -> list[Path]:
     from flax.traverse_util import flatten_dict
     from safetensors.numpy import save_file
 
+    from jax.experimental.multihost_utils import process_allgather
+
+    all_params = process_allgather(ts.params, tiled=True)  # numpy, also across hosts
     paths = []
     for i in range(config["num_seeds"]):
-        params = unfreeze(jax.tree.map(lambda x: np.asarray(x[i]), ts.params))["params"]
+        params = unfreeze(jax.tree.map(lambda x: np.asarray(x[i]), all_params))["params"]
         tensors = {f"q/{k}": np.ascontiguousarray(v)
                    for k, v in flatten_dict(params, sep="/").items()}
         path = run_dir / f"params_seed{config['seed'] + i}.safetensors"
@@ -499,8 +603,14 @@ def run(config: dict, run_dir: Path) -> dict:
     """Train with `config`, writing config.yaml, metrics.csv, params and summary.json."""
     import yaml
 
-    run_dir.mkdir(parents=True, exist_ok=True)
     validate(config)
+    if config["parallel"]["distributed"]:  # one process per host, all running this same command
+        jax.distributed.initialize()
+        print(f"Process {jax.process_index()} of {jax.process_count()}: "
+              f"{jax.local_device_count()} local of {jax.device_count()} devices.")
+        if jax.process_index() != 0:  # only the first process writes the run directory
+            run_dir = run_dir / f"process{jax.process_index()}"
+    run_dir.mkdir(parents=True, exist_ok=True)
     if jax.default_backend() == "cpu":
         print("No GPU found: JAX runs on the CPU, where a full-size MinAtar run takes hours "
               "(running anyway).")
@@ -542,7 +652,9 @@ def run(config: dict, run_dir: Path) -> dict:
                    final_eval_std=float(finals.std()), env_steps=env_steps,
                    train_seconds=wall, compile_seconds=logger.t0 - t,
                    steps_per_second=env_steps * config["num_seeds"] / wall,
-                   device=str(jax.devices()[0].device_kind), backend=jax.default_backend())
+                   device=str(jax.devices()[0].device_kind), backend=jax.default_backend(),
+                   num_devices=len(select_devices(config)),
+                   parallel_mode=config["parallel"]["mode"])
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=2))
     print(f"Final eval return {summary['final_eval_mean']:.2f} ± {summary['final_eval_std']:.2f} "
           f"({len(finals)} seed(s)) after {wall:.0f}s; outputs in {run_dir}")

@@ -1,0 +1,98 @@
+"""Data- and seed-parallel training over several devices (parallel.mode), on 4 virtual CPU
+devices: parameters stay identical across devices, and a 4-device run matches a 1-device run of
+the same global batch."""
+
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from conftest import ROOT, compose
+
+WORKER = ROOT / "tests" / "parallel_worker.py"
+MINATAR_TINY = ["alg.num_envs=8", "alg.num_steps=4", "alg.num_epochs=2", "alg.conv_filters=4",
+                "alg.hidden=16", "alg.num_eval_envs=8", "alg.total_timesteps=256", "num_evals=2"]
+
+
+def minatar_config(*overrides):
+    config = compose(config_name="pqn_minatar", overrides=MINATAR_TINY + list(overrides))
+    config["alg"]["total_timesteps"] = int(float(config["alg"]["total_timesteps"]))
+    return config
+
+
+def run_on_devices(script, runs, tmp_path, devices=4):
+    spec, out = tmp_path / "spec.json", tmp_path / "out.npz"
+    spec.write_text(json.dumps({"script": script, "runs": runs}))
+    env = dict(os.environ, XLA_FLAGS=f"--xla_force_host_platform_device_count={devices}",
+               JAX_PLATFORMS="cpu", PYTHONPATH=str(ROOT))
+    proc = subprocess.run([sys.executable, str(WORKER), str(spec), str(out)], env=env,
+                          capture_output=True, text=True, timeout=900)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    data = np.load(out)
+    assert int(data["device_count"]) == devices
+    return data
+
+
+def params(data, name):
+    return [data[k] for k in sorted((k for k in data if k.startswith(f"{name}/param/")),
+                                    key=lambda k: int(k.rsplit("/", 1)[1]))]
+
+
+@pytest.fixture(scope="module")
+def minatar_runs(tmp_path_factory):
+    # One minibatch per epoch: the minibatch is then the whole global batch on any number of
+    # devices, so 4-device and 1-device runs see the same data and must agree up to float
+    # reassociation. Seeds mode: 4 seeds, one per device, against the same 4 seeds on one.
+    runs = {
+        "data4": minatar_config("alg.num_minibatches=1", "parallel.num_devices=4"),
+        "data1": minatar_config("alg.num_minibatches=1", "parallel.num_devices=1"),
+        "data4_mb": minatar_config("alg.num_minibatches=2", "parallel.num_devices=4"),
+        "seeds4": minatar_config("alg.num_minibatches=2", "parallel.mode=seeds", "num_seeds=4",
+                                 "parallel.num_devices=4"),
+        "seeds1": minatar_config("alg.num_minibatches=2", "parallel.mode=seeds", "num_seeds=4",
+                                 "parallel.num_devices=1"),
+    }
+    return run_on_devices("pqn_minatar", runs, tmp_path_factory.mktemp("minatar"))
+
+
+def test_minatar_data_parallel_keeps_identical_parameters_on_every_device(minatar_runs):
+    for name in ("data4", "data4_mb"):
+        assert int(minatar_runs[f"{name}/num_shards"]) == 4
+        assert int(minatar_runs[f"{name}/replicas_equal"]) == 1
+
+
+def test_minatar_data_parallel_matches_one_device(minatar_runs):
+    for a, b in zip(params(minatar_runs, "data4"), params(minatar_runs, "data1")):
+        np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-5)
+    for key in ("td_loss", "q_mean", "target_mean", "eval_return", "train_episodes"):
+        np.testing.assert_allclose(minatar_runs[f"data4/metric/{key}"],
+                                   minatar_runs[f"data1/metric/{key}"], rtol=1e-4, atol=1e-5,
+                                   err_msg=key)
+
+
+def test_minatar_data_parallel_with_several_minibatches_trains(minatar_runs):
+    for key in ("td_loss", "q_mean", "eval_return"):
+        assert np.isfinite(minatar_runs[f"data4_mb/metric/{key}"]).all()
+    # its minibatches are drawn per device, so it differs from data4 but not wildly
+    assert not np.allclose(params(minatar_runs, "data4_mb")[0], params(minatar_runs, "data4")[0])
+
+
+def test_minatar_seeds_over_devices_match_one_device(minatar_runs):
+    assert int(minatar_runs["seeds4/num_shards"]) == 4
+    assert minatar_runs["seeds4/metric/td_loss"].shape == (2, 4)
+    for a, b in zip(params(minatar_runs, "seeds4"), params(minatar_runs, "seeds1")):
+        np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6)
+    for key in ("td_loss", "eval_return"):
+        np.testing.assert_allclose(minatar_runs[f"seeds4/metric/{key}"],
+                                   minatar_runs[f"seeds1/metric/{key}"], rtol=1e-5, atol=1e-6)
+
+
+def test_minatar_parallel_sizes_are_checked_before_compiling():
+    from purejaxql import pqn_minatar as pqn
+
+    with pytest.raises(pqn.ConfigError, match="parallel.num_devices = 3 but 1 device"):
+        pqn.make_train(minatar_config("parallel.num_devices=3"))
+    with pytest.raises(pqn.ConfigError, match="parallel.mode must be"):
+        pqn.make_train(minatar_config("parallel.mode=hosts"))
