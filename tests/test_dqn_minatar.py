@@ -196,25 +196,72 @@ def test_first_learning_iteration():
 
 
 # ---------------------------------------------------------------------------------------------
-# Environment wrapper: the same as pqn_minatar.py's
+# Environment wrapper (a copy of pqn_minatar.py's): true final observation, own time limit
 # ---------------------------------------------------------------------------------------------
+# The two checks take the wrapper class, so test_ppo_minatar.py runs them on its copy too.
 
 
-def test_vec_env_matches_pqn_minatar_on_breakout_and_freeway():
-    """The wrapper is duplicated on purpose; it must behave exactly like pqn_minatar.py's,
-    terminations (Breakout) and time-limit truncations (Freeway with a 6-step limit) included."""
+def check_vec_env_counter(VecEnv, six):
+    """CounterEnv: terminates at t = 3 (time limit 5), then never terminates (time limit 4)."""
+    venv = VecEnv(CounterEnv(terminate_at=3, six=six), CounterParams(5), num_envs=2)
+    state = venv.reset(jax.random.PRNGKey(0))
+    uid0 = np.asarray(state.obs[:, 0, 0, 1])
+    outs = []
+    for i in range(8):
+        state, out = venv.step(state, jnp.array([0, 1]), jax.random.PRNGKey(i))
+        outs.append(out)
+    assert [bool(o.terminated[0]) for o in outs] == [False, False, True] * 2 + [False, False]
+    assert not any(bool(o.truncated[0]) for o in outs)
+    assert float(outs[2].next_obs[0, 0, 0, 0]) == 3.0  # true final observation ...
+    assert float(outs[2].obs[0, 0, 0, 0]) == 0.0  # ... and the reset one to act on next
+    assert float(outs[2].obs[0, 0, 0, 1]) != uid0[0]  # a fresh reset
+    assert float(outs[2].episode_return[0]) == 1 + 2 + 3
+    assert float(outs[2].episode_return[1]) == (1 + 1) + (2 + 1) + (3 + 1)
+    assert float(outs[1].episode_return[0]) == 0.0
+    assert outs[0].obs.dtype == jnp.float32
+
+    venv = VecEnv(CounterEnv(six=six), CounterParams(4), num_envs=2)
+    state = venv.reset(jax.random.PRNGKey(1))
+    outs = []
+    for i in range(9):
+        state, out = venv.step(state, jnp.zeros(2, jnp.int32), jax.random.PRNGKey(i))
+        outs.append(out)
+    assert [bool(o.truncated[1]) for o in outs] == [False, False, False, True] * 2 + [False]
+    assert not any(bool(o.terminated[1]) for o in outs)
+    assert float(outs[3].next_obs[1, 0, 0, 0]) == 4.0  # true final observation, not the reset
+    assert float(outs[3].obs[1, 0, 0, 0]) == 0.0
+    assert float(outs[3].episode_return[1]) == 1 + 2 + 3 + 4
+
+
+def check_vec_env_minatar(VecEnv):
+    """Freeway never ends by itself: with a 6-step limit it is truncated, never terminated.
+    Breakout under random play terminates well before its time limit; the final observation
+    kept is the game's, and where the episode goes on next_obs is the observation to act on."""
+    env, params = gymnax.make("Freeway-MinAtar")
+    out = rollout(VecEnv(env, params.replace(max_steps_in_episode=6), 3),
+                  jnp.ones((12, 3), jnp.int32))
+    assert not out.terminated.any()
+    np.testing.assert_array_equal(out.truncated.all(1), np.arange(12) % 6 == 5)
+
+    env, params = gymnax.make("Breakout-MinAtar")
     rng = np.random.default_rng()
-    for game, limit in (("Breakout-MinAtar", None), ("Freeway-MinAtar", 6)):
-        env, params = gymnax.make(game)
-        if limit:
-            params = params.replace(max_steps_in_episode=limit)
-        actions = jnp.asarray(rng.integers(0, 3, size=(100, 8)))
-        seed = int(rng.integers(1000))
-        want = rollout(pqn.VecEnv(env, params, 8), actions, seed)
-        got = rollout(dqn.VecEnv(env, params, 8), actions, seed)
-        for a, b in zip(got, want):
-            np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
-        assert got.terminated.any() if game.startswith("Breakout") else got.truncated.any()
+    out = rollout(VecEnv(env, params, 16), jnp.asarray(rng.integers(0, 3, size=(200, 16))),
+                  int(rng.integers(1000)))
+    assert out.obs.shape == (200, 16, 10, 10, 4) and out.obs.dtype == jnp.float32
+    assert not out.truncated.any() and int(out.terminated.sum()) > 10
+    for t, n in zip(*np.nonzero(np.asarray(out.terminated))):
+        assert not np.array_equal(np.asarray(out.next_obs[t, n]), np.asarray(out.obs[t, n]))
+    cont = ~np.asarray(out.terminated)
+    np.testing.assert_array_equal(np.asarray(out.next_obs)[cont], np.asarray(out.obs)[cont])
+
+
+@pytest.mark.parametrize("six", [False, True])
+def test_vec_env_termination_and_time_limit(six):
+    check_vec_env_counter(dqn.VecEnv, six)
+
+
+def test_vec_env_on_minatar_games():
+    check_vec_env_minatar(dqn.VecEnv)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -237,14 +284,13 @@ def test_default_config_is_the_documented_preset():
         2.5e-4, 2.5e-4, 10.0, 0.99)
     assert (alg["eps_start"], alg["eps_end"], alg["eps_decay_fraction"]) == (1.0, 0.05, 0.1)
     assert alg["truncation"] == "bootstrap" and alg["num_eval_envs"] == 128
-    # equal compute with the PQN preset: the same number of gradient steps of the same size
-    sizes = dqn.schedule_sizes(config)
-    pqn_config = compose(config_name="pqn_minatar")
-    p = pqn.schedule_sizes(pqn_config)
-    pqn_grad_steps = p["num_updates"] * pqn_config["alg"]["num_epochs"] * pqn_config["alg"][
-        "num_minibatches"]
-    assert abs(sizes["grad_steps"] - pqn_grad_steps) / pqn_grad_steps < 0.01
-    assert alg["batch_size"] == p["minibatch"]
+    # equal compute with the PQN preset: about as many gradient steps, of the same minibatch size
+    q = compose(config_name="pqn_minatar")["alg"]
+    pqn_batch = q["num_envs"] * q["num_steps"]
+    pqn_grad_steps = q["total_timesteps"] // pqn_batch * q["num_epochs"] * q["num_minibatches"]
+    grad_steps = dqn.schedule_sizes(config)["grad_steps"]
+    assert abs(grad_steps - pqn_grad_steps) / pqn_grad_steps < 0.01
+    assert alg["batch_size"] == pqn_batch // q["num_minibatches"]
     over = compose(config_name="dqn_minatar", overrides=["env=Freeway-MinAtar", "alg.lr=1e-3"])
     assert over["env"] == "Freeway-MinAtar" and over["alg"]["lr"] == 1e-3
     assert dqn.GAMES == pqn.GAMES

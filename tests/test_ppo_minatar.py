@@ -6,14 +6,14 @@ import json
 import subprocess
 import sys
 
-import gymnax
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 from conftest import ROOT, compose
 from references import random_episode_ends
-from test_pqn_minatar import CounterEnv, CounterParams, random_policy_return, rollout
+from test_dqn_minatar import PQN_SUMMARY_KEYS, check_vec_env_counter, check_vec_env_minatar
+from test_pqn_minatar import CounterEnv, CounterParams, random_policy_return
 
 from purejaxql import compare
 from purejaxql import pqn_minatar as pqn
@@ -213,21 +213,13 @@ def test_actor_and_critic_share_no_parameters(torso):
     assert float(jnp.abs(logits).max()) < 0.2
 
 
-def test_vec_env_matches_pqn_minatar_on_breakout_and_freeway():
-    """The wrapper is duplicated on purpose; it must behave exactly like pqn_minatar.py's,
-    terminations (Breakout) and time-limit truncations (Freeway with a 6-step limit) included."""
-    rng = np.random.default_rng()
-    for game, limit in (("Breakout-MinAtar", None), ("Freeway-MinAtar", 6)):
-        env, params = gymnax.make(game)
-        if limit:
-            params = params.replace(max_steps_in_episode=limit)
-        actions = jnp.asarray(rng.integers(0, 3, size=(100, 8)))
-        seed = int(rng.integers(1000))
-        want = rollout(pqn.VecEnv(env, params, 8), actions, seed)
-        got = rollout(ppo.VecEnv(env, params, 8), actions, seed)
-        for a, b in zip(got, want):
-            np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
-        assert got.terminated.any() if game.startswith("Breakout") else got.truncated.any()
+@pytest.mark.parametrize("six", [False, True])
+def test_vec_env_termination_and_time_limit(six):
+    check_vec_env_counter(ppo.VecEnv, six)
+
+
+def test_vec_env_on_minatar_games():
+    check_vec_env_minatar(ppo.VecEnv)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -374,12 +366,6 @@ def test_learns_breakout_far_better_than_random():
     # measured on 2 CPU cores: random 0.2-0.5; learned 12.7, 6.8, 6.3, 13.3 after 200k steps
     # (PRNGKey 0-3), with the preset's hyperparameters and 32-step rollouts
     assert learned > 4 * random_return + 2.0, (learned, random_return)
-
-
-# pqn_minatar.py's summary.json keys; the baselines add `algorithm` for purejaxql/compare.py
-PQN_SUMMARY_KEYS = {"env", "seeds", "final_eval_return", "final_eval_mean", "final_eval_std",
-                    "env_steps", "train_seconds", "compile_seconds", "steps_per_second", "device",
-                    "backend"}
 
 
 def test_run_writes_the_run_directory_in_the_shared_format(tmp_path):
