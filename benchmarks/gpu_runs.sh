@@ -4,6 +4,7 @@
 #   bash benchmarks/gpu_runs.sh launch IMPL RUNS_DIR     # full 5e7-step runs, 2 seeds each, in the background
 #   bash benchmarks/gpu_runs.sh status RUNS_DIR          # last progress line of each run
 #   bash benchmarks/gpu_runs.sh collect RUNS_DIR OUT.tgz # metrics, summaries and logs in one archive
+#   bash benchmarks/gpu_runs.sh scaling OUT_DIR          # CheetahRun on 1 vs all GPUs (data-parallel)
 # The four tasks train concurrently, one process each, sharing the GPU.
 set -uo pipefail
 cmd=$1; shift
@@ -31,12 +32,37 @@ case $cmd in
     runs=$1; tgz=$2
     tar czf "$tgz" -C "$runs" $(cd "$runs" && ls -d *.log */metrics.csv */summary.json */config.yaml 2>/dev/null)
     ;;
+  scaling)  # issue 7: the same CheetahRun run on 1 GPU and on all GPUs, one after the other;
+            # prints end-to-end steps/s and the wall-clock until the mean eval return first reaches 850
+    out=$1; mkdir -p "$out"; n=$(python -c "import jax; print(jax.device_count())")
+    for d in 1 $n; do
+      python purejaxql/pqn_playground.py env=CheetahRun parallel.num_devices=$d num_evals=${NUM_EVALS:-25} \
+        alg.total_timesteps=${SCALING_STEPS:-50000000} ${EXTRA:-} hydra.run.dir="$out/cheetah_${d}gpu" \
+        > "$out/cheetah_${d}gpu.log" 2>&1
+    done
+    python - "$out" <<'PY'
+import csv, json, sys
+from pathlib import Path
+print("| GPUs | env steps/s | wall-clock to eval return >= 850 | final eval return |\n|---|---|---|---|")
+for run in sorted(Path(sys.argv[1]).glob("cheetah_*gpu")):
+    rows = list(csv.DictReader(open(run / "metrics.csv")))
+    by_update = {}
+    for r in rows:
+        by_update.setdefault(int(r["update"]), []).append(r)
+    hit = next((float(rs[0]["wall_time"]) for _, rs in sorted(by_update.items())
+                if sum(float(r["eval_return"]) for r in rs) / len(rs) >= 850), None)
+    s = json.load(open(run / "summary.json"))
+    print(f"| {s.get('num_devices')} | {s['steps_per_second']:,.0f} | "
+          f"{'not reached' if hit is None else f'{hit:.0f} s'} | {s['final_eval_mean']:.1f} |")
+PY
+    ;;
   wait)  # keep the machine busy for SECONDS, printing progress, then collect into OUT
     runs=$1; secs=$2; out=$3
     end=$((SECONDS + secs))
     while [ $SECONDS -lt $end ]; do
       sleep 30
-      if ! pgrep -f pqn_playground.py > /dev/null; then echo "all runs finished"; break; fi
+      # anchored: a shell whose command line merely mentions the script must not count
+      if ! pgrep -f "^python[0-9.]* purejaxql/pqn_playground" > /dev/null; then echo "all runs finished"; break; fi
     done
     bash "$0" status "$runs"; nvidia-smi --query-gpu=utilization.gpu,memory.used --format=csv
     bash "$0" collect "$runs" "$out/runs.tgz"

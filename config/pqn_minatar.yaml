@@ -12,7 +12,10 @@ parallel:                   # several GPUs (one device: the same code on a one-d
   mode: data                # data: split each seed's envs over the devices, average gradients;
                             # seeds: put the vmapped seeds on different devices
   num_devices: null         # null: all devices (jax.devices()); an int: the first that many
-  distributed: false        # multi-host: call jax.distributed.initialize() first (see README)
+  distributed: false        # multi-host: call jax.distributed.initialize() first (see README) with
+  coordinator_address: null # ... these three, e.g. host0:1234, 2, 0..1; null: JAX detects them
+  num_processes: null       #     (SLURM, Open MPI, Kubernetes) or, for the address, reads
+  process_id: null          #     JAX_COORDINATOR_ADDRESS
 
 wandb:
   mode: disabled            # disabled | offline | online

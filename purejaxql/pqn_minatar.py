@@ -605,7 +605,9 @@ def run(config: dict, run_dir: Path) -> dict:
 
     validate(config)
     if config["parallel"]["distributed"]:  # one process per host, all running this same command
-        jax.distributed.initialize()
+        par = config["parallel"]
+        jax.distributed.initialize(par.get("coordinator_address"), par.get("num_processes"),
+                                   par.get("process_id"))
         print(f"Process {jax.process_index()} of {jax.process_count()}: "
               f"{jax.local_device_count()} local of {jax.device_count()} devices.")
         if jax.process_index() != 0:  # only the first process writes the run directory

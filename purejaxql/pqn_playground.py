@@ -17,6 +17,12 @@ inside it the rollout scan, the target scan and epochs x minibatches scans, vmap
 logging and checkpoints, `run` (a Python loop over chunks that checkpoints between them and can
 resume), the modes that use a run directory (eval, video, ONNX export, learning curve) and `main`.
 
+Several devices (`parallel.mode`): `data` splits every seed's envs over the devices with
+shard_map; each device rolls out and computes targets for its envs, and gradients and the
+normaliser statistics are averaged across devices, so all hold identical parameters and the
+result equals a one-device run of the same global batch. `seeds` places the vmapped seeds on
+different devices instead. One device runs the same code on a one-device mesh.
+
     python purejaxql/pqn_playground.py env=CheetahRun
     python purejaxql/pqn_playground.py env=WalkerRun num_seeds=5
     python purejaxql/pqn_playground.py -m env=CheetahRun,HopperHop seed=0,1,2
@@ -38,8 +44,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
+from jax.sharding import Mesh, PartitionSpec as P
 
 CONFIG_DIR = Path(__file__).resolve().parent.parent / "config" / "playground"
+AXIS = "devices"  # the mesh axis the envs (parallel.mode=data) or the seeds (=seeds) are split over
 
 
 class ConfigError(ValueError):
@@ -98,6 +106,59 @@ def validate(config: dict) -> None:
         )
     if not 0.0 < alg["sigma_decay_fraction"] <= 1.0:
         raise ConfigError("alg.sigma_decay_fraction must lie in (0, 1].")
+    if config["parallel"]["mode"] not in ("data", "seeds"):
+        raise ConfigError(
+            f"parallel.mode must be 'data' or 'seeds', got {config['parallel']['mode']!r}."
+        )
+
+
+def select_devices(config: dict) -> list:
+    """The devices to train on (parallel.num_devices of them, all if null), checked against the
+    sizes they must divide, in one sentence, before anything is compiled."""
+    par, alg = config["parallel"], config["alg"]
+    available = jax.devices()
+    n = len(available) if par["num_devices"] is None else par["num_devices"]
+    if not (isinstance(n, int) and 1 <= n <= len(available)):
+        raise ConfigError(f"parallel.num_devices = {n!r} but {len(available)} device(s) are "
+                          f"available; pick 1..{len(available)} or null for all.")
+    if par["mode"] == "seeds" and config["num_seeds"] % n:
+        raise ConfigError(f"parallel.mode=seeds needs num_seeds ({config['num_seeds']}) divisible "
+                          f"by the {n} devices; change num_seeds or parallel.num_devices.")
+    if par["mode"] == "data":
+        local_batch = alg["num_envs"] * alg["num_steps"] // n
+        for what, size in (("alg.num_envs", alg["num_envs"]),
+                           ("alg.num_eval_envs", alg["num_eval_envs"])):
+            if size % n:
+                raise ConfigError(f"parallel.mode=data splits the envs over {n} devices, so {what} "
+                                  f"({size}) must be divisible by {n}.")
+        if local_batch % alg["num_minibatches"]:
+            raise ConfigError(
+                f"parallel.mode=data with {n} devices gives each device {local_batch} env steps "
+                f"per update, not divisible by alg.num_minibatches = {alg['num_minibatches']}.")
+    return available[:n]
+
+
+class EnvSplit(NamedTuple):
+    """Which envs of a global batch of `size * count` this device holds: the slice
+    [i * size, (i + 1) * size) on device i of the mesh axis AXIS (all of them when count == 1).
+    Random draws are made for the global batch and then sliced, so an env's noise and resets do
+    not depend on how the envs are split over devices."""
+
+    size: int  # envs on this device
+    count: int = 1  # devices the envs are split over
+
+    @property
+    def total(self) -> int:
+        return self.size * self.count
+
+    def local(self, x, axis: int = 0):
+        if self.count == 1:
+            return x
+        start = jax.lax.axis_index(AXIS) * self.size
+        return jax.lax.dynamic_slice_in_dim(x, start, self.size, axis)
+
+    def device_key(self, rng):  # a different key on each device holding part of the envs
+        return rng if self.count == 1 else jax.random.fold_in(rng, jax.lax.axis_index(AXIS))
 
 
 def check_menagerie(env_name: str, domain: str, menagerie_path) -> None:
@@ -220,11 +281,15 @@ def init_stats(shape) -> RunningStats:
     return RunningStats(jnp.zeros(shape), jnp.ones(shape), jnp.asarray(1e-4))
 
 
-def update_stats(stats: RunningStats, x: jax.Array) -> RunningStats:
-    """Merge a batch (leading axes flattened) into the running moments (Chan et al.)."""
+def update_stats(stats: RunningStats, x: jax.Array, across=lambda v: v, copies: int = 1
+                 ) -> RunningStats:
+    """Merge a batch (leading axes flattened) into the running moments (Chan et al.).
+    Data-parallel, x is one of `copies` equal-sized parts of the batch and `across` averages
+    over the parts (a pmean), so every device gets the moments of the whole batch."""
     x = x.reshape((-1,) + stats.mean.shape)
-    n = x.shape[0]
-    batch_mean, batch_var = x.mean(0), x.var(0)
+    n = x.shape[0] * copies
+    batch_mean = across(x.mean(0))
+    batch_var = across(((x - batch_mean) ** 2).mean(0))
     total = stats.count + n
     delta = batch_mean - stats.mean
     mean = stats.mean + delta * n / total
@@ -275,27 +340,45 @@ def critic_input(obs: dict) -> jax.Array:
 class VecEnv:
     """Batched reset/step over `num_envs` copies of a Playground-style env (reset(rng) and
     step(state, action), states with .obs/.reward/.done/.data). Resets go to a cached start
-    state per env, as Playground's own training wrapper does, or to a fresh one if full_reset."""
+    state per env, as Playground's own training wrapper does, or to a fresh one if full_reset.
+    With `split` (data-parallel), this device's part of `split.total` envs."""
 
     def __init__(self, env, num_envs, episode_length, actor_key="state",
-                 critic_key="privileged_state", randomizer=None, rng=None, full_reset=False):
-        self.env, self.num_envs, self.episode_length = env, num_envs, episode_length
+                 critic_key="privileged_state", randomizer=None, rng=None, full_reset=False,
+                 split: EnvSplit | None = None):
+        self.split = split or EnvSplit(num_envs)
+        self.env, self.num_envs, self.episode_length = env, self.split.size, episode_length
         self.keys, self.full_reset = (actor_key, critic_key), full_reset
-        if randomizer is None:
-            self._reset, self._step = jax.vmap(env.reset), jax.vmap(env.step)
-        else:
-            from mujoco_playground._src.wrapper import BraxDomainRandomizationVmapWrapper
+        self.randomizer = randomizer
+        if randomizer is not None:  # one randomised model per env of the global batch
+            self.model_keys = jax.random.split(rng, self.split.total)
 
-            keys = jax.random.split(rng, num_envs)
-            dr_env = BraxDomainRandomizationVmapWrapper(env, partial(randomizer, rng=keys))
-            self._reset, self._step = dr_env.reset, dr_env.step
+    def _vmapped(self):
+        """Batched reset and step; with a randomiser, over this device's randomised models
+        (built where they are used, so that each device builds only its own)."""
+        if self.randomizer is None:
+            return jax.vmap(self.env.reset), jax.vmap(self.env.step)
+        from mujoco_playground._src.wrapper import BraxDomainRandomizationVmapWrapper
+
+        keys = self.split.local(self.model_keys)
+        dr_env = BraxDomainRandomizationVmapWrapper(self.env, partial(self.randomizer, rng=keys))
+        return dr_env.reset, dr_env.step
+
+    def _reset(self, keys):
+        return self._vmapped()[0](keys)
+
+    def _step(self, state, action):
+        return self._vmapped()[1](state, action)
+
+    def env_keys(self, rng):  # one key per env of the global batch, this device's slice
+        return self.split.local(jax.random.split(rng, self.split.total))
 
     def obs(self, state: EnvState) -> dict:
         return split_obs(state.inner.obs, *self.keys)
 
     def reset(self, rng) -> EnvState:
         rng, key = jax.random.split(rng)
-        inner = self._reset(jax.random.split(key, self.num_envs))
+        inner = self._reset(self.env_keys(key))
         zeros = jnp.zeros(self.num_envs)
         return EnvState(inner, inner, zeros.astype(jnp.int32), zeros, rng)
 
@@ -309,7 +392,7 @@ class VecEnv:
         rng = state.rng
         if self.full_reset:
             rng, key = jax.random.split(rng)
-            restart = self._reset(jax.random.split(key, self.num_envs))
+            restart = self._reset(self.env_keys(key))
         else:  # like Playground: reset physics and observation, keep the env's info
             restart = state.first.replace(info=nxt.info, metrics=nxt.metrics)
 
@@ -477,11 +560,27 @@ def make_trainer(config: dict, env=None, episode_length=None, log_fn: Callable |
     low, high = float(alg["action_low"]), float(alg["action_high"])
     action_scale = (high - low) / 2.0
     action_dim = env.action_size
-    train_env = VecEnv(env, num_envs, episode_length, *obs_keys, randomizer=randomizer,
-                       rng=jax.random.PRNGKey(config["seed"]), full_reset=env_cfg["full_reset"])
 
-    def vec_env(n):
-        return VecEnv(env, n, episode_length, *obs_keys)
+    # Devices: a 1-D mesh. parallel.mode=data splits each seed's envs over it (EnvSplit) and
+    # averages gradients and statistics over the devices; parallel.mode=seeds splits the seeds.
+    devices = select_devices(config)
+    mesh = Mesh(np.array(devices), (AXIS,))
+    split_envs = config["parallel"]["mode"] == "data"
+    n_split = len(devices) if split_envs else 1
+    split = EnvSplit(num_envs // n_split, n_split)
+    eval_split = EnvSplit(alg["num_eval_envs"] // n_split, n_split)
+    local_batch = sizes["batch"] // n_split
+    train_env = VecEnv(env, num_envs, episode_length, *obs_keys, randomizer=randomizer,
+                       rng=jax.random.PRNGKey(config["seed"]), full_reset=env_cfg["full_reset"],
+                       split=split)
+
+    def across_devices(x, op=jax.lax.pmean):  # data-parallel: combine the devices' envs
+        return op(x, AXIS) if split_envs else x
+
+    stats_update = partial(update_stats, across=across_devices, copies=n_split)
+
+    def vec_env(n, env_split=None):
+        return VecEnv(env, n, episode_length, *obs_keys, split=env_split)
 
     actor = Actor(tuple(alg["actor_hidden"]), action_dim, low, high)
     critic = CriticEnsemble(tuple(alg["critic_hidden"]), alg["num_critics"])
@@ -505,9 +604,13 @@ def make_trainer(config: dict, env=None, episode_length=None, log_fn: Callable |
     def q_value(params, stats, obs, action):  # ensemble mean
         return critic.apply(params, critic_input(norm_obs(stats, obs)), action).mean(0)
 
-    def explore(rng, det_action, sigma):
-        noise = sigma * action_scale * jax.random.normal(rng, det_action.shape)
-        return jnp.clip(det_action + noise, low, high)
+    def explore(rng, det_action, sigma, env_axis=0):
+        """Gaussian exploration around det_action, whose axis env_axis runs over this device's
+        envs: the noise is drawn for the global env batch and sliced (see EnvSplit)."""
+        shape = list(det_action.shape)
+        shape[env_axis] = split.total
+        noise = split.local(jax.random.normal(rng, tuple(shape)), env_axis)
+        return jnp.clip(det_action + sigma * action_scale * noise, low, high)
 
     def init_seed(rng) -> TrainState:
         rng, k_actor, k_critic, k_env = jax.random.split(rng, 4)
@@ -518,7 +621,7 @@ def make_trainer(config: dict, env=None, episode_length=None, log_fn: Callable |
         return TrainState(
             actor_params, critic_params, actor_tx.init(actor_params), critic_tx.init(critic_params),
             {k: init_stats(v.shape) for k, v in obs.items()}, init_stats(()),
-            jnp.zeros(num_envs), env_state, jnp.asarray(0), rng,
+            jnp.zeros(split.size), env_state, jnp.asarray(0), rng,
         )
 
     def update_step(ts: TrainState, _):
@@ -544,9 +647,9 @@ def make_trainer(config: dict, env=None, episode_length=None, log_fn: Callable |
         )
 
         # 2. Normaliser statistics absorb the new data; the update uses the new statistics.
-        obs_stats = jax.tree.map(update_stats, ts.obs_stats, traj.obs,
+        obs_stats = jax.tree.map(stats_update, ts.obs_stats, traj.obs,
                                  is_leaf=lambda x: isinstance(x, RunningStats))
-        reward_stats = update_stats(ts.reward_stats, traj.disc_return)
+        reward_stats = stats_update(ts.reward_stats, traj.disc_return)
         rewards, done = traj.reward, traj.terminated | traj.truncated
         if alg["normalize_reward"]:
             rewards = rewards / jnp.sqrt(reward_stats.var + 1e-8)
@@ -555,33 +658,37 @@ def make_trainer(config: dict, env=None, episode_length=None, log_fn: Callable |
         if alg["bootstrap"] == "greedy":  # V(s') = Q(s', pi(s'))
             boot_action = policy(ts.actor_params, obs_stats, traj.next_obs)
         else:  # V(s') = Q(s', a'): the action executed next, or a fresh exploration sample
-            fresh = explore(k_boot, policy(ts.actor_params, obs_stats, traj.next_obs), sigma)
+            fresh = explore(k_boot, policy(ts.actor_params, obs_stats, traj.next_obs), sigma, 1)
             boot_action = executed_next_actions(traj.action, fresh, done)
         next_values = q_value(ts.critic_params, obs_stats, traj.next_obs, boot_action)
         terminal = done if alg["truncation"] == "terminal" else traj.terminated
         targets = q_lambda_targets(rewards, next_values, terminal, done, gamma, lam)
 
-        # 4. Several epochs of minibatch updates of critic, then actor.
+        # 4. Several epochs of minibatch updates of critic, then actor. Data-parallel: each device
+        # shuffles its own envs' steps, and the mean of the devices' gradients (equal-sized
+        # minibatches) is the gradient of the global minibatch.
         def minibatch_step(carry, mb):
             actor_params, critic_params, actor_opt, critic_opt = carry
             obs = norm_obs(obs_stats, mb["obs"])
             (c_loss, q_mean), grads = jax.value_and_grad(critic_loss, argnums=1, has_aux=True)(
                 critic, critic_params, critic_input(obs), mb["action"], mb["target"])
+            (c_loss, q_mean), grads = across_devices(((c_loss, q_mean), grads))
             upd, critic_opt = critic_tx.update(grads, critic_opt, critic_params)
             critic_params = optax.apply_updates(critic_params, upd)
             (a_loss, pen), grads = jax.value_and_grad(actor_loss, argnums=2, has_aux=True)(
                 actor, critic, actor_params, critic_params, obs["actor"], critic_input(obs),
                 mb["det_action"], alg["penalty_beta"], alg["penalty_tau"], action_scale)
+            (a_loss, pen), grads = across_devices(((a_loss, pen), grads))
             upd, actor_opt = actor_tx.update(grads, actor_opt, actor_params)
             actor_params = optax.apply_updates(actor_params, upd)
             return (actor_params, critic_params, actor_opt, critic_opt), (c_loss, a_loss, pen, q_mean)
 
         batch = {"obs": traj.obs, "action": traj.action, "det_action": traj.det_action,
                  "target": targets}
-        batch = jax.tree.map(lambda x: x.reshape((sizes["batch"],) + x.shape[2:]), batch)
+        batch = jax.tree.map(lambda x: x.reshape((local_batch,) + x.shape[2:]), batch)
 
         def epoch(carry, rng):
-            perm = jax.random.permutation(rng, sizes["batch"])
+            perm = jax.random.permutation(split.device_key(rng), local_batch)
             mbs = jax.tree.map(
                 lambda x: x[perm].reshape((alg["num_minibatches"], -1) + x.shape[1:]), batch)
             return jax.lax.scan(minibatch_step, carry, mbs)
@@ -591,15 +698,17 @@ def make_trainer(config: dict, env=None, episode_length=None, log_fn: Callable |
             epoch, carry, jax.random.split(k_perm, alg["num_epochs"]))
 
         metrics = dict(critic_loss=c_loss.mean(), actor_loss=a_loss.mean(), penalty=pen.mean(),
-                       q_mean=q_mean.mean(), target_mean=targets.mean(), sigma=sigma,
-                       episodes=done.sum(), return_sum=traj.episode_return.sum())
+                       q_mean=q_mean.mean(), target_mean=across_devices(targets.mean()),
+                       sigma=sigma, episodes=across_devices(done.sum(), jax.lax.psum),
+                       return_sum=across_devices(traj.episode_return.sum(), jax.lax.psum))
         ts = TrainState(*carry, obs_stats, reward_stats, disc_return, env_state, ts.update + 1, rng)
         return ts, metrics
 
-    def evaluate(actor_params, obs_stats, rng, num_episodes=alg["num_eval_envs"]):
+    def evaluate(actor_params, obs_stats, rng, num_episodes=alg["num_eval_envs"], env_split=None):
         """Undiscounted return of one episode of the deterministic policy in each of
-        `num_episodes` envs."""
-        eval_env = vec_env(num_episodes)
+        `num_episodes` envs (this device's part of them with `env_split`)."""
+        eval_env = vec_env(num_episodes, env_split)
+        num_episodes = eval_env.num_envs
 
         def step(carry, _):
             env_state, ret, alive = carry
@@ -623,7 +732,8 @@ def make_trainer(config: dict, env=None, episode_length=None, log_fn: Callable |
         metrics = {k: m[k].mean() for k in ("critic_loss", "actor_loss", "penalty", "q_mean",
                                             "target_mean")}
         metrics.update(
-            eval_return=evaluate(ts.actor_params, ts.obs_stats, k_eval).mean(),
+            eval_return=across_devices(
+                evaluate(ts.actor_params, ts.obs_stats, k_eval, env_split=eval_split).mean()),
             train_return=m["return_sum"].sum() / m["episodes"].sum(),  # NaN if none ended
             train_episodes=m["episodes"].sum(), sigma=m["sigma"][-1],
             lr=lr(ts.update * alg["num_epochs"] * alg["num_minibatches"]),
@@ -634,10 +744,30 @@ def make_trainer(config: dict, env=None, episode_length=None, log_fn: Callable |
         )
         return ts, metrics
 
-    def init(rng) -> TrainState:
-        return jax.vmap(init_seed)(jax.random.split(rng, config["num_seeds"]))
+    # Where the [seeds, ...] arrays live. Data-parallel: replicated, except the per-env arrays
+    # (running returns, env-state leaves with an env axis; not e.g. MuJoCo Warp's shared
+    # buffers), split along their env axis. Seeds-parallel: every array split along its seeds.
+    if split_envs:
+        shapes = jax.eval_shape(vec_env(num_envs).reset, jax.random.PRNGKey(0))  # one seed's
+        per_env = lambda x: P(None, AXIS) if x.ndim and x.shape[0] == num_envs else P()
+        env_spec = EnvState(jax.tree.map(per_env, shapes.inner), jax.tree.map(per_env, shapes.first),
+                            P(None, AXIS), P(None, AXIS), P())
+        ts_spec = TrainState(P(), P(), P(), P(), P(), P(), P(None, AXIS), env_spec, P(), P())
+        seed_spec = metric_spec = P()
+    else:
+        ts_spec = seed_spec = metric_spec = P(AXIS)
 
-    run_chunk = jax.vmap(run_chunk_seed)
+    # check_vma=False: JAX need not track which values differ between devices (env states mix
+    # per-device and constant leaves); that the replicated outputs (parameters, statistics,
+    # metrics) agree follows from averaging, and tests/test_parallel.py checks it.
+    shard = partial(jax.shard_map, mesh=mesh, check_vma=False)
+    init_all = shard(jax.vmap(init_seed), in_specs=(seed_spec,), out_specs=ts_spec)
+
+    def init(rng) -> TrainState:
+        return init_all(jax.random.split(rng, config["num_seeds"]))
+
+    run_chunk = shard(jax.vmap(run_chunk_seed), in_specs=(ts_spec,),
+                      out_specs=(ts_spec, metric_spec))
 
     def train(rng):
         def chunk(ts, i):
@@ -670,7 +800,7 @@ FINITE_CHECKS = [("finite_critic_loss", "critic loss"), ("finite_actor_loss", "a
 CHECKPOINT = "checkpoint.safetensors"
 # Settings that may change when a run is resumed: they do not affect what is trained.
 RESUME_FREE = ("mode", "run_dir", "resume", "checkpoint_every", "eval", "video", "wandb",
-               "env.menagerie_path")
+               "env.menagerie_path", "parallel")
 
 
 def count(n: float) -> str:
@@ -756,6 +886,13 @@ def flat_arrays(tree, prefix: str) -> dict:
 
     flat = flatten_dict(jax.tree.map(np.asarray, tree), sep="/")
     return {f"{prefix}/{k}": np.array(v) for k, v in flat.items()}
+
+
+def to_host(tree):
+    """NumPy copies of (possibly sharded) arrays: whole arrays, also where they span hosts."""
+    from jax.experimental.multihost_utils import process_allgather
+
+    return process_allgather(tree, tiled=True)
 
 
 def save_params(ts: TrainState, config: dict, run_dir: Path) -> list[Path]:
@@ -869,6 +1006,14 @@ def run(config: dict, run_dir: Path, env=None, episode_length=None) -> dict:
 
     run_dir = Path(run_dir)
     validate(config)
+    if config["parallel"]["distributed"]:  # one process per host, all running this same command
+        par = config["parallel"]
+        jax.distributed.initialize(par.get("coordinator_address"), par.get("num_processes"),
+                                   par.get("process_id"))
+        print(f"Process {jax.process_index()} of {jax.process_count()}: "
+              f"{jax.local_device_count()} local of {jax.device_count()} devices.")
+        if jax.process_index() != 0:  # only the first process writes the run directory
+            run_dir = run_dir / f"process{jax.process_index()}"
     resume = bool(config.get("resume"))
     if resume:
         prepare_resume(config, run_dir)
@@ -915,12 +1060,13 @@ def run(config: dict, run_dir: Path, env=None, episode_length=None) -> dict:
     try:
         for chunk in range(start, sizes["num_chunks"]):
             ts, metrics = run_chunk(ts)
-            logger(chunk, jax.device_get(metrics))
+            logger(chunk, to_host(metrics))
             done = chunk + 1
             if done % every == 0 or done == sizes["num_chunks"]:
-                save_checkpoint(ts, run_dir, done, done * sizes["updates_per_chunk"],
+                state = to_host(ts)
+                save_checkpoint(state, run_dir, done, done * sizes["updates_per_chunk"],
                                 time.time() - logger.t0)
-                save_params(ts, config, run_dir)
+                save_params(state, config, run_dir)
     except FloatingPointError as e:  # divergence, after the metrics so far are written
         raise SystemExit(str(e)) from None
     wall = time.time() - logger.t0
@@ -933,7 +1079,9 @@ def run(config: dict, run_dir: Path, env=None, episode_length=None) -> dict:
                    train_seconds=wall, compile_seconds=logger.t0 + elapsed - t,
                    steps_per_second=env_steps * config["num_seeds"] / wall,
                    resumed_at_chunk=start if resume else None,
-                   device=str(jax.devices()[0].device_kind), backend=jax.default_backend())
+                   device=str(jax.devices()[0].device_kind), backend=jax.default_backend(),
+                   num_devices=len(select_devices(config)),
+                   parallel_mode=config["parallel"]["mode"])
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=2))
     plot_run(run_dir)
     print(f"Final eval return {summary['final_eval_mean']:.1f} ± {summary['final_eval_std']:.1f} "

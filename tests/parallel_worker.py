@@ -32,7 +32,11 @@ def main(spec_path, out_path):
         ts, metrics = jax.jit(train)(jax.random.PRNGKey(config["seed"]))
         for key, value in metrics.items():
             out[f"{name}/metric/{key}"] = np.asarray(value)
-        leaves = jax.tree.leaves(ts.params)
+        if spec["script"] == "pqn_playground":  # both networks and the normaliser statistics
+            leaves = jax.tree.leaves((ts.actor_params, ts.critic_params, ts.obs_stats,
+                                      ts.reward_stats))
+        else:
+            leaves = jax.tree.leaves(ts.params)
         for i, leaf in enumerate(leaves):
             out[f"{name}/param/{i}"] = np.asarray(leaf)
         shards = [[np.asarray(s.data) for s in leaf.addressable_shards] for leaf in leaves]

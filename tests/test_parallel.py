@@ -96,3 +96,73 @@ def test_minatar_parallel_sizes_are_checked_before_compiling():
         pqn.make_train(minatar_config("parallel.num_devices=3"))
     with pytest.raises(pqn.ConfigError, match="parallel.mode must be"):
         pqn.make_train(minatar_config("parallel.mode=hosts"))
+
+
+# ---------------------------------------------------------------------------------------------
+# pqn_playground (the cheap Pendulum behind Playground's env interface, tests/envs.py)
+# ---------------------------------------------------------------------------------------------
+
+PLAYGROUND_TINY = ["alg.num_envs=16", "alg.num_steps=8", "alg.num_epochs=2",
+                   "alg.actor_hidden=[32,32]", "alg.critic_hidden=[64,64]", "alg.num_eval_envs=8",
+                   "alg.total_timesteps=512", "num_evals=2", "alg.normalize_reward=true"]
+
+
+def playground_config(*overrides):
+    config = compose(overrides=PLAYGROUND_TINY + list(overrides))
+    config["alg"]["total_timesteps"] = int(float(config["alg"]["total_timesteps"]))
+    return config
+
+
+@pytest.fixture(scope="module")
+def playground_runs(tmp_path_factory):
+    runs = {
+        "data4": playground_config("alg.num_minibatches=1", "parallel.num_devices=4"),
+        "data1": playground_config("alg.num_minibatches=1", "parallel.num_devices=1"),
+        "data4_mb": playground_config("alg.num_minibatches=4", "parallel.num_devices=4",
+                                      "alg.bootstrap=executed"),
+        "seeds4": playground_config("alg.num_minibatches=4", "parallel.mode=seeds",
+                                    "num_seeds=4", "parallel.num_devices=4"),
+        "seeds1": playground_config("alg.num_minibatches=4", "parallel.mode=seeds",
+                                    "num_seeds=4", "parallel.num_devices=1"),
+    }
+    return run_on_devices("pqn_playground", runs, tmp_path_factory.mktemp("playground"))
+
+
+def test_playground_data_parallel_keeps_identical_parameters_on_every_device(playground_runs):
+    for name in ("data4", "data4_mb"):
+        assert int(playground_runs[f"{name}/num_shards"]) == 4
+        assert int(playground_runs[f"{name}/replicas_equal"]) == 1
+
+
+def test_playground_data_parallel_matches_one_device(playground_runs):
+    # actor and critic parameters, with normaliser statistics (obs and reward) combined over
+    # the devices: any per-device statistic would make them drift apart
+    for a, b in zip(params(playground_runs, "data4"), params(playground_runs, "data1")):
+        np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-5)
+    for key in ("critic_loss", "actor_loss", "q_mean", "target_mean", "eval_return",
+                "train_episodes"):
+        np.testing.assert_allclose(playground_runs[f"data4/metric/{key}"],
+                                   playground_runs[f"data1/metric/{key}"], rtol=1e-4, atol=1e-4,
+                                   err_msg=key)
+
+
+def test_playground_data_parallel_with_several_minibatches_trains(playground_runs):
+    for key in ("critic_loss", "actor_loss", "eval_return"):
+        assert np.isfinite(playground_runs[f"data4_mb/metric/{key}"]).all()
+
+
+def test_playground_seeds_over_devices_match_one_device(playground_runs):
+    assert int(playground_runs["seeds4/num_shards"]) == 4
+    for a, b in zip(params(playground_runs, "seeds4"), params(playground_runs, "seeds1")):
+        np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(playground_runs["seeds4/metric/eval_return"],
+                               playground_runs["seeds1/metric/eval_return"], rtol=1e-5, atol=1e-3)
+
+
+def test_playground_parallel_sizes_are_checked_before_compiling():
+    from purejaxql import pqn_playground as pqn
+
+    with pytest.raises(pqn.ConfigError, match="parallel.num_devices = 2 but 1 device"):
+        pqn.select_devices(playground_config("parallel.num_devices=2"))
+    with pytest.raises(pqn.ConfigError, match="parallel.mode must be"):
+        pqn.validate(playground_config("parallel.mode=hosts"))
