@@ -77,7 +77,8 @@ def main():
     results = dict(device=jax.devices()[0].device_kind, backend=jax.default_backend(), pairs={})
     for name in args.pairs:
         full, simple, overrides = PAIRS[name]
-        overrides = overrides + args.extra
+        replaced = {e.split("=")[0] for e in args.extra}  # --extra wins over the pair's own keys
+        overrides = [o for o in overrides if o.split("=")[0] not in replaced] + args.extra
         entry = dict(overrides=overrides)
         with tempfile.TemporaryDirectory() as tmp:
             for kind, script in (("full", full), ("simplified", simple)):
