@@ -373,9 +373,12 @@ def make_train(config: dict, log_fn: Callable | None = None, env=None):
                      optax.adam(lr, eps=1e-5))
     gamma, lam, clip_eps = alg["gamma"], alg["gae_lambda"], alg["clip_eps"]
 
-    def init(rng) -> TrainState:
-        rng, k_net, k_env = jax.random.split(rng, 3)
-        params = network.init(k_net, jnp.zeros(obs_shape))
+    def init_params(rng):
+        _, k_net, _ = jax.random.split(rng, 3)
+        return network.init(k_net, jnp.zeros(obs_shape))
+
+    def init(rng, params) -> TrainState:
+        rng, _, k_env = jax.random.split(rng, 3)
         return TrainState(params, tx.init(params), train_env.reset(k_env), jnp.asarray(0), rng)
 
     def update_step(ts: TrainState, _):
@@ -475,7 +478,12 @@ def make_train(config: dict, log_fn: Callable | None = None, env=None):
         return ts, metrics
 
     def train(rng):
-        ts = jax.vmap(init)(jax.random.split(rng, config["num_seeds"]))
+        rngs = jax.random.split(rng, config["num_seeds"])
+        # The orthogonal init runs a QR decomposition. vmapped over seeds it would be one batched
+        # QR, which jaxlib's CPU backend can deadlock on (its LAPACK kernel waits for tasks on a
+        # thread pool that it occupies itself; seen on 2 cores), so each seed's parameters are
+        # drawn in turn (lax.map); everything else is vmapped.
+        ts = jax.vmap(init)(rngs, jax.lax.map(init_params, rngs))
 
         def chunk(ts, i):
             ts, metrics = jax.vmap(run_chunk)(ts)

@@ -342,6 +342,25 @@ def test_a_few_updates_give_finite_metrics_of_the_right_shape(tiny_train):
                                [5e-3 * (1 - u / 6) for u in (2, 4, 6)], rtol=1e-5, atol=1e-9)
 
 
+def test_several_seeds_of_the_preset_network_train_on_cpu_without_deadlock():
+    """vmapping the orthogonal init over seeds gives one batched QR, which jaxlib's CPU backend
+    deadlocked on (2 cores, the preset's 2 x 64 network, 2 seeds: every run hung with all
+    threads asleep); the script draws each seed's parameters in turn. Run in a subprocess so a
+    regression fails on the timeout instead of hanging the suite."""
+    code = (
+        "import sys, jax; sys.path.insert(0, 'tests'); from conftest import compose; "
+        "from purejaxql import ppo_minatar as ppo; "
+        "c = compose(config_name='ppo_minatar', overrides=['alg.num_envs=8', 'alg.num_steps=4', "
+        "'alg.num_minibatches=2', 'alg.num_epochs=1', 'alg.num_eval_envs=4', "
+        "'alg.total_timesteps=64', 'num_evals=1', 'num_seeds=2']); "
+        "ts, m = jax.block_until_ready(jax.jit(ppo.make_train(c))(jax.random.PRNGKey(0))); "
+        "print('shape', m['eval_return'].shape)")
+    result = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True,
+                            text=True, timeout=240)
+    assert result.returncode == 0, result.stderr[-2000:]
+    assert "shape (1, 2)" in result.stdout
+
+
 def test_same_seed_reproduces_identical_metrics(tiny_train):
     ta, ma = tiny_train(jax.random.PRNGKey(3))
     tb, mb = tiny_train(jax.random.PRNGKey(3))
