@@ -72,10 +72,10 @@ def test_minatar_data_parallel_matches_one_device(minatar_runs):
                                    err_msg=key)
 
 
-def test_minatar_data_parallel_with_several_minibatches_trains(minatar_runs):
+def test_minatar_data_parallel_with_several_minibatches_runs_finite(minatar_runs):
     for key in ("td_loss", "q_mean", "eval_return"):
         assert np.isfinite(minatar_runs[f"data4_mb/metric/{key}"]).all()
-    # its minibatches are drawn per device, so it differs from data4 but not wildly
+    # its minibatches are drawn per device, so its parameters differ from data4's
     assert not np.allclose(params(minatar_runs, "data4_mb")[0], params(minatar_runs, "data4")[0])
 
 
@@ -146,7 +146,7 @@ def test_playground_data_parallel_matches_one_device(playground_runs):
                                    err_msg=key)
 
 
-def test_playground_data_parallel_with_several_minibatches_trains(playground_runs):
+def test_playground_data_parallel_with_several_minibatches_runs_finite(playground_runs):
     for key in ("critic_loss", "actor_loss", "eval_return"):
         assert np.isfinite(playground_runs[f"data4_mb/metric/{key}"]).all()
 
