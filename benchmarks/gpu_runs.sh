@@ -5,6 +5,8 @@
 #   bash benchmarks/gpu_runs.sh status RUNS_DIR          # last progress line of each run
 #   bash benchmarks/gpu_runs.sh collect RUNS_DIR OUT.tgz # metrics, summaries and logs in one archive
 #   bash benchmarks/gpu_runs.sh scaling OUT_DIR          # CheetahRun on 1 vs all GPUs (data-parallel)
+#   bash benchmarks/gpu_runs.sh atari RUNS_DIR           # Atari: readable-vs-full speed pair, then Pong
+#                                                        # and Breakout (1e7 steps) side by side, in the background
 # The four tasks train concurrently, one process each, sharing the GPU.
 set -uo pipefail
 cmd=$1; shift
@@ -25,12 +27,22 @@ case $cmd in
     done
     sleep 2; echo "launched: $TASKS (impl=$impl) in $runs"
     ;;
+  atari)
+    runs=$1; mkdir -p "$runs"
+    setsid nohup bash -c "
+      python benchmarks/simplified_speed.py --pairs atari --out '$runs/bench_simplified_atari.json' > '$runs/pair.log' 2>&1
+      for game in Pong Breakout; do
+        python purejaxql/pqn_atari.py env=\$game-v5 alg.total_timesteps=${ATARI_STEPS:-10000000} num_logs=40 \
+          env_threads=${ATARI_THREADS:-8} hydra.run.dir='$runs/'\$game > '$runs/'\$game.log 2>&1 &
+      done; wait" > "$runs/atari.log" 2>&1 < /dev/null &
+    sleep 2; echo "launched: Atari pair, then Pong and Breakout in $runs"
+    ;;
   status)
     for f in "$1"/*.log; do echo "$(basename "$f"): $(grep -a "env steps\|Final\|Error\|error" "$f" | tail -n 1)"; done
     ;;
   collect)
     runs=$1; tgz=$2
-    tar czf "$tgz" -C "$runs" $(cd "$runs" && ls -d *.log */metrics.csv */summary.json */config.yaml 2>/dev/null)
+    tar czf "$tgz" -C "$runs" $(cd "$runs" && ls -d *.log *.json */metrics.csv */summary.json */config.yaml simplified_logs 2>/dev/null)
     ;;
   scaling)  # issue 7: the same CheetahRun run on 1 GPU and on all GPUs, one after the other;
             # prints end-to-end steps/s and the wall-clock until the mean eval return first reaches 850
@@ -62,7 +74,7 @@ PY
     while [ $SECONDS -lt $end ]; do
       sleep 30
       # anchored: a shell whose command line merely mentions the script must not count
-      if ! pgrep -f "^python[0-9.]* purejaxql/pqn_playground" > /dev/null; then echo "all runs finished"; break; fi
+      if ! pgrep -f "^python[0-9.]* (purejaxql|benchmarks)/" > /dev/null; then echo "all runs finished"; break; fi
     done
     bash "$0" status "$runs"; nvidia-smi --query-gpu=utilization.gpu,memory.used --format=csv
     bash "$0" collect "$runs" "$out/runs.tgz"
