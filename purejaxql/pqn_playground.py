@@ -1073,7 +1073,8 @@ def run(config: dict, run_dir: Path, env=None, episode_length=None) -> dict:
     last = [r for r in logger.rows if r["update"] == sizes["num_updates"]]
     finals = np.array([r["eval_return"] for r in last])
     env_steps = sizes["num_updates"] * sizes["batch"]
-    summary = dict(env=config["env"]["name"], seeds=[r["seed"] for r in last],
+    summary = dict(algorithm="pqn_playground", env=config["env"]["name"],
+                   seeds=[r["seed"] for r in last],
                    final_eval_return=finals.tolist(), final_eval_mean=float(finals.mean()),
                    final_eval_std=float(finals.std()), env_steps=env_steps,
                    train_seconds=wall, compile_seconds=logger.t0 + elapsed - t,
