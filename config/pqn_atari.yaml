@@ -39,6 +39,15 @@ num_logs: 100               # logging points (metrics.csv rows per seed)
 env_threads: 0              # envpool worker threads (0: one per core)
 matmul_precision: default   # 'highest' forces float32 matmuls on GPUs (slower)
 
+mode: train                 # train | eval | plot (the last two use an existing run_dir)
+run_dir: runs/pqn_atari/${env}/${now:%Y-%m-%d_%H-%M-%S}_s${seed}  # this run's directory
+resume: false               # true: continue the interrupted run in run_dir from its last checkpoint
+                            # (the envs restart with fresh games: envpool's state cannot be saved)
+checkpoint_every: 1         # logging chunks between checkpoints (the last chunk always writes one)
+eval:
+  episodes: 30              # mode=eval: whole games (no episodic life, raw rewards) per seed
+  epsilon: 0.0              # mode=eval: 0 is the greedy policy (0.001: epsilon-greedy at that rate)
+
 wandb:
   mode: disabled            # disabled | offline | online
   project: purejaxql
@@ -46,9 +55,10 @@ wandb:
 
 hydra:
   run:
-    dir: runs/pqn_atari/${env}/${now:%Y-%m-%d_%H-%M-%S}_s${seed}
+    dir: ${run_dir}
   sweep:
     dir: runs/pqn_atari/multirun/${now:%Y-%m-%d_%H-%M-%S}
     subdir: ${env}_s${seed}_${hydra.job.num}
+  output_subdir: .hydra/${mode}  # eval/plot in a run directory keep the training's record
   job:
     chdir: false

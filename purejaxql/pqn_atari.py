@@ -14,10 +14,12 @@ Q is the Nature CNN (32 8x8/4, 64 4x4/2, 64 3x3/1, dense 512) for image observat
 for vector observations, both with LayerNorm + ReLU after every hidden layer; the torso is
 picked from the observation shape.
 
-Environments run in envpool through its XLA interface, so the whole of training is one jitted
-function (lax.scan over logging chunks, over updates, over rollout steps, epochs and
-minibatches). Seeds are vmapped: one pool of num_seeds * num_envs envs, seed i owning envs
-[i * num_envs, (i + 1) * num_envs). Envpool's episode bookkeeping, as measured on 1.2.5:
+Environments run in envpool through its XLA interface, so a logging chunk of training is one
+jitted function (lax.scan over updates, over rollout steps, epochs and minibatches); `run`
+calls it from a Python loop that checkpoints between chunks and can resume (`make_train` still
+gives every chunk in one jit). Seeds are vmapped: one pool of num_seeds * num_envs envs, seed i
+owning envs [i * num_envs, (i + 1) * num_envs). Envpool's episode bookkeeping, as measured on
+1.2.5:
 
   * At the step where an episode ends (done = terminated | truncated) envpool returns the true
     final observation; it resets on the NEXT step, which ignores the action and returns the
@@ -34,12 +36,19 @@ minibatches). Seeds are vmapped: one pool of num_seeds * num_envs envs, seed i o
     python purejaxql/pqn_atari.py env=Pong-v5
     python purejaxql/pqn_atari.py env=Breakout-v5 alg.lr=1e-4 num_seeds=3 wandb.mode=online
     python purejaxql/pqn_atari.py env=LunarLander-v3 alg.total_timesteps=2000000
+    python purejaxql/pqn_atari.py env=Pong-v5 run_dir=runs/pong resume=true
+    python purejaxql/pqn_atari.py mode=eval|plot run_dir=runs/pong
+
+A checkpoint holds the TrainState (parameters, optimiser state, RNG) of every seed and the
+update counter, not the envs: their state lives in envpool's C++ pool and cannot be saved, so a
+resumed run resets them (fresh games) and its metrics are not those of the uninterrupted run.
 """
 
 import csv
 import difflib
 import json
 import math
+import os
 import time
 from pathlib import Path
 from typing import Any, Callable, NamedTuple, Sequence
@@ -88,9 +97,10 @@ def validate(config: dict) -> None:
     for key in ("num_envs", "num_steps", "num_epochs", "num_minibatches", "total_timesteps"):
         if not (isinstance(alg[key], (int, float)) and alg[key] > 0):
             raise ConfigError(f"alg.{key} must be a positive number, got {alg[key]!r}.")
-    for key in ("num_seeds", "num_logs"):
-        if not (isinstance(config[key], int) and config[key] > 0):
-            raise ConfigError(f"{key} must be a positive integer, got {config[key]!r}.")
+    for key in ("num_seeds", "num_logs", "checkpoint_every"):
+        value = config.get(key, 1)
+        if not (isinstance(value, int) and value > 0):
+            raise ConfigError(f"{key} must be a positive integer, got {value!r}.")
     batch = alg["num_envs"] * alg["num_steps"]
     if batch % alg["num_minibatches"]:
         raise ConfigError(
@@ -314,13 +324,35 @@ def schedule_sizes(config: dict) -> dict:
                 updates_per_chunk=updates_per_chunk, num_updates=num_chunks * updates_per_chunk)
 
 
-def make_train(config: dict, log_fn: Callable | None = None):
-    """Return `train(rng) -> (final Runner, metrics [chunks, seeds])`, jit-able.
+class Checkpoint(NamedTuple):
+    """What a checkpoint holds: the TrainState of every seed and the update counter. The envs'
+    state is not in it: it lives in envpool's C++ pool, which cannot be saved."""
 
-    Builds the envpool (num_seeds * num_envs envs). Every call of `train` first resets the pool,
-    so the same function can run again, but envpool's RNGs carry on: for a bit-identical repeat
-    build a new one with make_train. `log_fn(chunk, metrics)` is called on the host after every
-    chunk of updates.
+    ts: TrainState
+    update: jax.Array
+
+
+class Trainer(NamedTuple):
+    """What `make_trainer` builds. TrainStates and Runners hold every seed (leading seed axis)."""
+
+    sizes: dict  # schedule_sizes(config)
+    init: Callable  # init(rng) -> TrainState of all seeds
+    start: Callable  # start(ts, update) -> Runner on freshly reset envs (host call, not jit-able)
+    run_chunk: Callable  # run_chunk(runner) -> (runner, metrics per seed): one logging chunk
+    train: Callable  # train(rng) -> (final Runner, metrics [chunks, seeds]): every chunk in one jit
+    network: nn.Module
+    info: EnvInfo
+
+
+def make_trainer(config: dict, log_fn: Callable | None = None) -> Trainer:
+    """Build the pieces of training (see Trainer) on one envpool of num_seeds * num_envs envs.
+
+    `run` calls `start` (which resets every env on the host) and then the jitted `run_chunk`
+    from a Python loop over chunks, checkpointing between them: envpool's XLA handle is an array
+    in the Runner, threaded from one call to the next, so the first envpool step follows the
+    reset and every later one follows the step before. `train` runs every chunk inside one jit
+    (resetting the envs through an ordered io_callback first), calling `log_fn(chunk, metrics)`
+    on the host after each chunk, for tests and benchmarks.
     """
     validate(config)
     alg = config["alg"]
@@ -442,16 +474,29 @@ def make_train(config: dict, log_fn: Callable | None = None):
         )
         return runner, metrics
 
+    def init_all(rng) -> TrainState:
+        return jax.vmap(init)(jax.random.split(rng, num_seeds))
+
+    def runner_from(ts, env_handle, obs, update) -> Runner:
+        def zeros(dtype=jnp.float32):  # separate buffers: run_chunk's donated inputs must not alias
+            return jnp.zeros((num_seeds, num_envs), dtype)
+
+        return Runner(ts, env_handle, per_seed(obs), zeros(), zeros(), zeros(bool),
+                      jnp.asarray(update, jnp.int32))
+
+    def start(ts: TrainState, update=0) -> Runner:
+        """Reset every env (now, on the host) and start a Runner from them at `update`; call it
+        before the first run_chunk, and on resume (the envs then start fresh games)."""
+        return runner_from(ts, jnp.asarray(handle), jnp.asarray(reset_envs()), update)
+
     def train(rng):
-        ts = jax.vmap(init)(jax.random.split(rng, num_seeds))
+        ts = init_all(rng)
         obs = io_callback(
             reset_envs, jax.ShapeDtypeStruct((num_seeds * num_envs,) + info.obs_shape,
                                              info.obs_dtype), ordered=True)
         # the first envpool step must follow the reset: make the handle depend on it
         env_handle, obs = jax.lax.optimization_barrier((jnp.asarray(handle), obs))
-        zeros = jnp.zeros((num_seeds, num_envs))
-        runner = Runner(ts, env_handle, per_seed(obs), zeros, zeros, zeros.astype(bool),
-                        jnp.asarray(0))
+        runner = runner_from(ts, env_handle, obs, 0)
 
         def chunk(runner, i):
             runner, metrics = run_chunk(runner)
@@ -461,16 +506,29 @@ def make_train(config: dict, log_fn: Callable | None = None):
 
         return jax.lax.scan(chunk, runner, jnp.arange(sizes["num_chunks"]))
 
-    return train
+    return Trainer(sizes, init_all, start, run_chunk, train, network, info)
+
+
+def make_train(config: dict, log_fn: Callable | None = None):
+    """Return `train(rng) -> (final Runner, metrics [chunks, seeds])`, jit-able (see make_trainer).
+
+    Every call of `train` first resets the pool, so the same function can run again, but
+    envpool's RNGs carry on: for a bit-identical repeat build a new one with make_train.
+    """
+    return make_trainer(config, log_fn).train
 
 
 # ----------------------------------------------------------------------------------------------
-# Logging, run directory, main
+# Logging, checkpoints and the run directory
 # ----------------------------------------------------------------------------------------------
 
+ALGORITHM = "pqn_atari"  # summary.json's "algorithm", how purejaxql/compare.py groups runs
 METRIC_FIELDS = ["seed", "update", "env_steps", "wall_time", "eval_return", "train_return",
                  "human_normalized", "episodes", "loss", "q_mean", "target_mean", "epsilon", "lr"]
 FINITE_CHECKS = [("finite_loss", "loss"), ("finite_params", "Q-network parameters")]
+CHECKPOINT = "checkpoint.safetensors"
+# Settings that may change when a run is resumed: they do not affect what is trained.
+RESUME_FREE = ("mode", "run_dir", "resume", "checkpoint_every", "eval", "wandb", "env_threads")
 
 
 def count(n: float) -> str:
@@ -481,20 +539,26 @@ def count(n: float) -> str:
 
 
 class RunLogger:
-    """Host-side callback: writes one metrics row per seed per chunk, prints a progress line,
-    logs to wandb if enabled, and stops the run on NaN/Inf after saving what was logged."""
+    """Host-side logger: writes one metrics row per seed per chunk, prints a progress line,
+    logs to wandb if enabled, and stops the run on NaN/Inf after saving what was logged.
+    `rows`: the rows a resumed run keeps (already in metrics.csv, which is then appended to)."""
 
-    def __init__(self, config, sizes, run_dir: Path | None, wandb_run=None, print_fn=print):
+    def __init__(self, config, sizes, run_dir: Path | None, wandb_run=None, print_fn=print,
+                 rows: list | None = None):
         self.config, self.sizes, self.wandb, self.print = config, sizes, wandb_run, print_fn
         self.path = None if run_dir is None else Path(run_dir) / "metrics.csv"
-        self.rows, self.t0 = [], None
+        self.rows, self.t0 = list(rows or []), None
         self.last_return = float("nan")
-        if self.path is not None:
+        for row in self.rows:  # a resumed run's progress line goes on from the last score
+            if not math.isnan(row["eval_return"]):
+                self.last_return = row["eval_return"]
+        if self.path is not None and rows is None:
             with open(self.path, "w", newline="") as f:
                 csv.writer(f).writerow(METRIC_FIELDS)
 
-    def start(self):
-        self.t0 = time.time()
+    def start(self, elapsed: float = 0.0):
+        """Start the wall clock, `elapsed` seconds in (a resumed run's time so far)."""
+        self.t0 = time.time() - elapsed
 
     def __call__(self, chunk, metrics):
         chunk = int(chunk)
@@ -542,21 +606,121 @@ class RunLogger:
                 )
 
 
-def save_final(runner: Runner, config: dict, run_dir: Path) -> list[Path]:
-    """Q-network parameters, one safetensors file per seed."""
+def read_metrics(path: Path) -> list[dict]:
+    """metrics.csv as a list of rows (numbers as float, seed/update/env_steps as int)."""
+    with open(path, newline="") as f:
+        return [{k: (int(float(v)) if k in ("seed", "update", "env_steps") else float(v))
+                 for k, v in row.items()} for row in csv.DictReader(f)]
+
+
+def read_yaml(path: Path) -> dict:
+    import yaml
+
+    return (yaml.safe_load(path.read_text()) or {}) if path.exists() else {}
+
+
+def save_params(ts: TrainState, config: dict, run_dir: Path, update: int) -> list[Path]:
+    """Q-network parameters, one safetensors file per seed (the update they are from in the
+    file's metadata), each written atomically."""
     from flax.core import unfreeze
     from flax.traverse_util import flatten_dict
     from safetensors.numpy import save_file
 
     paths = []
     for i in range(config["num_seeds"]):
-        params = unfreeze(jax.tree.map(lambda x: np.asarray(x[i]), runner.ts.params))
+        params = unfreeze(jax.tree.map(lambda x: np.asarray(x[i]), ts.params))
         tensors = {f"q/{k}": np.ascontiguousarray(v)
                    for k, v in flatten_dict(params, sep="/").items()}
         path = run_dir / f"params_seed{config['seed'] + i}.safetensors"
-        save_file(tensors, str(path))
+        save_file(tensors, str(path.with_suffix(".tmp")), metadata={"update": str(int(update))})
+        os.replace(path.with_suffix(".tmp"), path)
         paths.append(path)
     return paths
+
+
+def save_checkpoint(state: Checkpoint, run_dir: Path, chunks_done: int, update: int,
+                    wall_time: float) -> Path:
+    """The TrainState of all seeds (parameters, optimiser states, RNG keys) and the update
+    counter, one tensor per leaf named by its path, written atomically; where the run stands goes
+    in the file's metadata. The envs' state (in envpool's C++ pool) cannot be saved."""
+    from safetensors.numpy import save_file
+
+    leaves, _ = jax.tree_util.tree_flatten_with_path(jax.device_get(state))
+    tensors = {jax.tree_util.keystr(path): np.array(x) for path, x in leaves}
+    meta = dict(chunks_done=chunks_done, update=update, wall_time=wall_time)
+    tmp = run_dir / (CHECKPOINT + ".tmp")
+    save_file(tensors, str(tmp), metadata={k: json.dumps(v) for k, v in meta.items()})
+    os.replace(tmp, run_dir / CHECKPOINT)
+    return run_dir / CHECKPOINT
+
+
+def load_checkpoint(run_dir: Path, template) -> tuple[Checkpoint, dict]:
+    """The Checkpoint saved by save_checkpoint, in the structure of `template` (e.g. the
+    jax.eval_shape of one built from init), and the checkpoint's metadata."""
+    from safetensors import safe_open
+
+    paths, treedef = jax.tree_util.tree_flatten_with_path(template)
+    leaves = []
+    with safe_open(str(run_dir / CHECKPOINT), framework="numpy") as f:
+        meta = {k: json.loads(v) for k, v in f.metadata().items()}
+        names = set(f.keys())
+        for path, spec in paths:
+            name = jax.tree_util.keystr(path)
+            x = f.get_tensor(name) if name in names else None
+            if x is None or x.shape != spec.shape or x.dtype != spec.dtype:
+                raise ConfigError(
+                    f"The checkpoint in {run_dir} does not fit this config and code (state "
+                    f"{name} is {'missing' if x is None else f'{x.dtype}{list(x.shape)}'}, "
+                    f"expected {spec.dtype}{list(spec.shape)}).")
+            leaves.append(jax.device_put(x))
+    return jax.tree_util.tree_unflatten(treedef, leaves), meta
+
+
+def checkpoint_template(trainer: Trainer, rng) -> Checkpoint:
+    return jax.eval_shape(lambda r: Checkpoint(trainer.init(r), jnp.zeros((), jnp.int32)), rng)
+
+
+def config_difference(saved: dict, config: dict) -> str | None:
+    """The first training setting that differs between two configs, or None."""
+    def flat(d, prefix=""):
+        out = {}
+        for k, v in d.items():
+            out.update(flat(v, f"{prefix}{k}.") if isinstance(v, dict) else {f"{prefix}{k}": v})
+        return out
+
+    a, b = flat(saved), flat(config)
+    for key in sorted(set(a) | set(b)):
+        if key in RESUME_FREE or key.split(".")[0] in RESUME_FREE:
+            continue
+        if a.get(key, "<unset>") != b.get(key, "<unset>"):
+            return (f"{key} is {a.get(key, '<unset>')!r} in the run's config.yaml but "
+                    f"{b.get(key, '<unset>')!r} now")
+    return None
+
+
+def prepare_resume(config: dict, run_dir: Path) -> None:
+    """Stop in one sentence unless run_dir holds a checkpoint of this very config."""
+    if not (run_dir / CHECKPOINT).exists():
+        raise ConfigError(f"Cannot resume {run_dir}: it holds no {CHECKPOINT} (the run stopped "
+                          f"before its first checkpoint), so start it again without resume=true.")
+    diff = config_difference(read_yaml(run_dir / "config.yaml"), config)
+    if diff:
+        raise ConfigError(f"Cannot resume {run_dir}: {diff}, so repeat the original command "
+                          f"line with run_dir=... resume=true.")
+
+
+def truncate_metrics(path: Path, update: int) -> list[dict]:
+    """Keep the metrics rows up to `update` (a run may have logged rows past its last
+    checkpoint before it died); returns the kept rows."""
+    if not path.exists():
+        raise ConfigError(f"Cannot resume: {path} is missing.")
+    header, *lines = path.read_text().splitlines(keepends=True)
+    col = header.strip().split(",").index("update")
+    kept = [line for line in lines if int(float(line.split(",")[col])) <= update]
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(header + "".join(kept))
+    os.replace(tmp, path)
+    return read_metrics(path)
 
 
 def nan_to_none(values):
@@ -564,15 +728,26 @@ def nan_to_none(values):
 
 
 def run(config: dict, run_dir: Path) -> dict:
-    """Train with `config`, writing config.yaml, metrics.csv, params and summary.json."""
+    """Train with `config`, writing config.yaml, metrics.csv, a checkpoint and the latest params
+    every `checkpoint_every` chunks, summary.json and learning_curve.png to run_dir. With
+    config['resume'], continue run_dir's interrupted run from its last checkpoint. A Python loop
+    drives the jitted, seed-vmapped run_chunk."""
     import yaml
 
-    run_dir.mkdir(parents=True, exist_ok=True)
+    run_dir = Path(run_dir)
     validate(config)
+    resume = bool(config.get("resume"))
+    if resume:
+        prepare_resume(config, run_dir)
+    elif (run_dir / CHECKPOINT).exists():
+        raise ConfigError(f"{run_dir} already holds a run's checkpoint; pass resume=true to "
+                          f"continue it, or choose another run_dir.")
+    run_dir.mkdir(parents=True, exist_ok=True)
     if jax.default_backend() == "cpu":
         print("No GPU found: JAX runs the Q-network on the CPU, which is slow for the Nature CNN; "
               "expect full-size Atari runs to take days (running anyway).")
-    (run_dir / "config.yaml").write_text(yaml.safe_dump(config, sort_keys=False))
+    if not resume:
+        (run_dir / "config.yaml").write_text(yaml.safe_dump(config, sort_keys=False))
     wandb_run = None
     if config["wandb"]["mode"] != "disabled":
         try:
@@ -583,26 +758,43 @@ def run(config: dict, run_dir: Path) -> dict:
         wandb_run = wandb.init(project=config["wandb"]["project"], entity=config["wandb"]["entity"],
                                mode=config["wandb"]["mode"], config=config, dir=str(run_dir),
                                name=f"pqn_{config['env']}_s{config['seed']}")
-    sizes = schedule_sizes(config)
-    logger = RunLogger(config, sizes, run_dir, wandb_run)
-    train = make_train(config, log_fn=logger)
+    trainer = make_trainer(config)
+    sizes = trainer.sizes
     jax.config.update("jax_default_matmul_precision", config["matmul_precision"])
+    rng = jax.random.PRNGKey(config["seed"])
+    state, rows, start, elapsed = None, None, 0, 0.0
+    if resume:
+        state, meta = load_checkpoint(run_dir, checkpoint_template(trainer, rng))
+        rows = truncate_metrics(run_dir / "metrics.csv", meta["update"])
+        start, elapsed = meta["chunks_done"], meta["wall_time"]
+        print(f"Resuming {run_dir} after chunk {start}/{sizes['num_chunks']} (update "
+              f"{meta['update']}, {count(meta['update'] * sizes['batch'])} env steps); the envs "
+              f"start fresh games.")
+    logger = RunLogger(config, sizes, run_dir, wandb_run, rows=rows)
     print(f"Compiling ({sizes['num_updates']} updates of {sizes['batch']} env steps, "
           f"{config['num_seeds']} seed(s), {sizes['num_chunks']} logging points)...")
     t = time.time()
-    compiled = jax.jit(train).lower(jax.random.PRNGKey(config["seed"])).compile()
+    if state is None:
+        state = Checkpoint(jax.jit(trainer.init)(rng), 0)
+    # The envs' state lives in envpool's C++ pool and is in no checkpoint: a resumed run resets
+    # them here (fresh games; the games in progress at the crash are lost) while the parameters,
+    # optimiser states, RNG keys and update counter (epsilon and lr schedules) continue.
+    runner = trainer.start(state.ts, state.update)
+    run_chunk = jax.jit(trainer.run_chunk, donate_argnums=0).lower(runner).compile()
     print(f"Compiled in {time.time() - t:.0f}s; training.")
-    logger.start()
-    try:
-        runner, _ = jax.block_until_ready(compiled(jax.random.PRNGKey(config["seed"])))
-    except Exception as e:  # a callback error (e.g. divergence) arrives wrapped by XLA
-        message = str(e)
-        if "Training diverged" in message:
-            first = message[message.index("Training diverged"):].splitlines()[0]
-            raise FloatingPointError(first) from None
-        raise
+    logger.start(elapsed)
+    every = config.get("checkpoint_every", 1)
+    for chunk in range(start, sizes["num_chunks"]):
+        runner, metrics = run_chunk(runner)
+        logger(chunk, jax.device_get(metrics))  # raises FloatingPointError on NaN/Inf
+        done = chunk + 1
+        if done % every == 0 or done == sizes["num_chunks"]:
+            update = done * sizes["updates_per_chunk"]
+            ts = jax.device_get(runner.ts)
+            save_checkpoint(Checkpoint(ts, runner.update), run_dir, done, update,
+                            time.time() - logger.t0)
+            save_params(ts, config, run_dir, update)
     wall = time.time() - logger.t0
-    save_final(runner, config, run_dir)
     # per seed, the score of the games that ended in the last logging period that had any
     seeds = [config["seed"] + i for i in range(config["num_seeds"])]
     finals = []
@@ -612,20 +804,143 @@ def run(config: dict, run_dir: Path) -> dict:
     mean = float(np.nanmean(finals)) if np.isfinite(finals).any() else float("nan")
     env_steps = sizes["num_updates"] * sizes["batch"]
     summary = dict(
-        env=config["env"], seeds=seeds, final_eval_return=nan_to_none(finals),
+        algorithm=ALGORITHM, env=config["env"], seeds=seeds, final_eval_return=nan_to_none(finals),
         final_eval_mean=nan_to_none([mean])[0],
         final_human_normalized=nan_to_none([human_normalized(config["env"], f) for f in finals]),
         env_steps=env_steps, train_seconds=wall,
-        compile_seconds=logger.t0 - t,
+        compile_seconds=logger.t0 + elapsed - t,
         steps_per_second=env_steps * config["num_seeds"] / wall, envpool_interface="xla",
+        resumed_at_chunk=start if resume else None,
         device=str(jax.devices()[0].device_kind), backend=jax.default_backend())
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=2))
+    plot_run(run_dir)
     print(f"Final return {summary['final_eval_mean']} ({len(finals)} seed(s)) after {wall:.0f}s; "
           f"outputs in {run_dir}")
     if wandb_run is not None:
         wandb_run.summary.update(summary)
         wandb_run.finish()
     return summary
+
+
+# ----------------------------------------------------------------------------------------------
+# Using a run directory: evaluation, learning curve
+# ----------------------------------------------------------------------------------------------
+
+
+def load_run(run_dir: Path):
+    """A run directory's config, its EnvInfo and network, and the latest parameters per seed:
+    [(seed, update, params)] from params_seed<N>.safetensors (written with every checkpoint, so
+    an interrupted run's are those of its last checkpoint)."""
+    from flax.traverse_util import unflatten_dict
+    from safetensors import safe_open
+
+    run_dir = Path(run_dir)
+    if not (run_dir / "config.yaml").exists():
+        raise ConfigError(f"{run_dir} is not a run directory of this script (no config.yaml); "
+                          f"pass run_dir=<a directory that pqn_atari.py trained in>.")
+    config = read_yaml(run_dir / "config.yaml")
+    files = sorted(run_dir.glob("params_seed*.safetensors"),
+                   key=lambda p: int(p.stem.removeprefix("params_seed")))
+    if not files:
+        raise ConfigError(f"{run_dir} holds no params_seed<N>.safetensors yet (they are written "
+                          f"with every checkpoint).")
+    params = []
+    for path in files:
+        with safe_open(str(path), framework="numpy") as f:
+            update = int((f.metadata() or {}).get("update", -1))
+            tree = unflatten_dict({tuple(k.split("/")): jnp.asarray(f.get_tensor(k))
+                                   for k in f.keys()})
+        params.append((int(path.stem.removeprefix("params_seed")), update, tree["q"]))
+    info = env_info(config)
+    network = QNetwork(info.num_actions, image=len(info.obs_shape) == 3,
+                       hidden=tuple(config["alg"]["mlp_hidden"]))
+    jax.config.update("jax_default_matmul_precision", config["matmul_precision"])
+    return config, info, network, params
+
+
+def evaluate_run(run_dir: Path, episodes: int, eps: float = 0.0) -> dict:
+    """Whole-game raw scores of the greedy policy (`eps` > 0: epsilon-greedy with that epsilon)
+    on `episodes` fresh envs per seed of the run, one game each, with episodic life and reward
+    clipping off (the training's other env settings kept; env seeds seed * episodes + j): mean ±
+    std per seed, the human-normalised score, written to eval.json."""
+    import envpool
+
+    if not (isinstance(episodes, int) and episodes > 0):
+        raise ConfigError(f"eval.episodes must be a positive integer, got {episodes!r}.")
+    if not (isinstance(eps, (int, float)) and 0.0 <= eps <= 1.0):
+        raise ConfigError(f"eval.epsilon must lie in [0, 1], got {eps!r}.")
+    config, info, network, params = load_run(run_dir)
+    kwargs = dict(info.kwargs)
+    accepted = set(envpool.make_spec(config["env"]).config._fields)
+    kwargs.update({k: False for k in ("episodic_life", "reward_clip") if k in accepted})
+    act = jax.jit(lambda p, obs, key: eps_greedy(key, network.apply(p, obs), eps))
+    per_seed = []
+    for seed, update, q_params in params:
+        env_seed = [seed * episodes + j for j in range(episodes)]
+        env = envpool.make(config["env"], env_type="gymnasium", num_envs=episodes,
+                           batch_size=episodes, env_seed=env_seed,
+                           num_threads=config["env_threads"], **kwargs)
+        obs, _ = env.reset()
+        key = jax.random.PRNGKey(seed)
+        score, finished = np.zeros(episodes), np.zeros(episodes, bool)
+        while not finished.all():  # envpool's time limit (27000 agent steps for Atari) ends it
+            key, k_act = jax.random.split(key)
+            action = np.asarray(act(q_params, obs, k_act))
+            obs, reward, term, trunc, _ = env.step(action)
+            score += np.where(finished, 0.0, reward)  # later games of a finished env are ignored
+            finished |= term | trunc
+        env.close()
+        hns = human_normalized(config["env"], float(score.mean()))
+        per_seed.append(dict(seed=seed, update=update, mean=float(score.mean()),
+                             std=float(score.std()), human_normalized=nan_to_none([hns])[0],
+                             returns=score.tolist()))
+        print(f"[{config['env']}] seed {seed}: score {score.mean():.1f} ± {score.std():.1f} over "
+              f"{episodes} games" + ("" if math.isnan(hns) else f" (human-normalised {hns:.2f})"))
+    means = np.array([r["mean"] for r in per_seed])
+    hns = human_normalized(config["env"], float(means.mean()))
+    result = dict(env=config["env"], episodes=episodes, epsilon=eps, env_kwargs=kwargs,
+                  mean=float(means.mean()), std_over_seeds=float(means.std()),
+                  human_normalized=nan_to_none([hns])[0], seeds=per_seed)
+    (Path(run_dir) / "eval.json").write_text(json.dumps(result, indent=2))
+    print(f"Mean over {len(per_seed)} seed(s): {result['mean']:.1f} ± "
+          f"{result['std_over_seeds']:.1f}; written to {Path(run_dir) / 'eval.json'}")
+    return result
+
+
+def plot_run(run_dir: Path) -> Path:
+    """learning_curve.png: return (raw score of the training games that ended in each logging
+    period) vs env steps and vs wall-clock, each seed and the mean."""
+    from matplotlib.figure import Figure
+
+    run_dir = Path(run_dir)
+    if not (run_dir / "metrics.csv").exists():
+        raise ConfigError(f"{run_dir} holds no metrics.csv to plot.")
+    rows = read_metrics(run_dir / "metrics.csv")
+    if not rows:
+        raise ConfigError(f"{run_dir / 'metrics.csv'} has no rows yet.")
+    seeds = sorted({r["seed"] for r in rows})
+    scored = [r for r in rows if not math.isnan(r["eval_return"])]  # periods where games ended
+    updates = sorted({r["update"] for r in scored})
+    table = {(r["seed"], r["update"]): r for r in scored}
+    fig = Figure(figsize=(11, 4), layout="constrained")
+    for ax, x_key, label in zip(fig.subplots(1, 2), ("env_steps", "wall_time"),
+                                ("env steps (per seed)", "wall-clock seconds")):
+        for seed in seeds:
+            mine = [table[(seed, u)] for u in updates if (seed, u) in table]
+            ax.plot([r[x_key] for r in mine], [r["eval_return"] for r in mine], lw=0.8,
+                    alpha=0.5, label=f"seed {seed}")
+        full = [u for u in updates if all((s, u) in table for s in seeds)]
+        ax.plot([table[(seeds[0], u)][x_key] for u in full],
+                [np.mean([table[(s, u)]["eval_return"] for s in seeds]) for u in full],
+                color="black", lw=2, label="mean")
+        ax.set(xlabel=label, ylabel="return (raw game score)")
+        ax.grid(alpha=0.3)
+    ax.legend(fontsize="small")
+    task = read_yaml(run_dir / "config.yaml").get("env", run_dir.name)
+    fig.suptitle(f"{task}: epsilon-greedy training games, {len(seeds)} seed(s)")
+    path = run_dir / "learning_curve.png"
+    fig.savefig(path, dpi=110)
+    return path
 
 
 def config_from_hydra(cfg) -> dict:
@@ -635,6 +950,8 @@ def config_from_hydra(cfg) -> dict:
     config["alg"]["total_timesteps"] = int(float(config["alg"]["total_timesteps"]))
     return config
 
+
+MODES = ("train", "eval", "plot")
 
 if __name__ == "__main__":
     import hydra
@@ -646,10 +963,20 @@ if __name__ == "__main__":
 
         logging.getLogger("jax").setLevel(logging.WARNING)
         config = config_from_hydra(cfg)
+        run_dir = Path(HydraConfig.get().runtime.output_dir)
+        mode = config["mode"]
         try:
-            validate(config)
-            check_env_name(config["env"])
-            run(config, Path(HydraConfig.get().runtime.output_dir))
+            if mode == "train":
+                config["run_dir"] = str(run_dir)
+                validate(config)
+                check_env_name(config["env"])
+                run(config, run_dir)
+            elif mode == "eval":
+                evaluate_run(run_dir, config["eval"]["episodes"], config["eval"]["epsilon"])
+            elif mode == "plot":
+                print(f"Wrote {plot_run(run_dir)}")
+            else:
+                raise ConfigError(f"mode must be one of {', '.join(MODES)}, got {mode!r}.")
         except (ConfigError, FloatingPointError) as e:
             raise SystemExit(str(e)) from None
 
