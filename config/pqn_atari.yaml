@@ -37,6 +37,9 @@ seed: 0
 num_seeds: 1                # seeds vmapped in one jit over one envpool of num_seeds * num_envs envs
 num_logs: 100               # logging points (metrics.csv rows per seed)
 env_threads: 0              # envpool worker threads (0: one per core)
+env_interface: auto         # xla: envpool's XLA step inside the jit; callback: its Python step
+                            # through an io_callback; auto: xla on CPU, callback on GPUs (where
+                            # envpool 1.2.5's XLA step returned garbage with jax 0.11.2)
 matmul_precision: default   # 'highest' forces float32 matmuls on GPUs (slower)
 
 mode: train                 # train | eval | plot (the last two use an existing run_dir)

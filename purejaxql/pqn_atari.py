@@ -117,6 +117,9 @@ def validate(config: dict) -> None:
     for key in ("gamma", "lam", "eps_start", "eps_finish"):
         if not 0.0 <= alg[key] <= 1.0:
             raise ConfigError(f"alg.{key} must lie in [0, 1], got {alg[key]!r}.")
+    if config.get("env_interface", "auto") not in ("auto", "xla", "callback"):
+        raise ConfigError(f"env_interface must be 'auto', 'xla' or 'callback', "
+                          f"got {config['env_interface']!r}.")
     if config["wandb"]["mode"] not in ("disabled", "offline", "online"):
         raise ConfigError(f"wandb.mode must be 'disabled', 'offline' or 'online', "
                           f"got {config['wandb']['mode']!r}.")
@@ -185,6 +188,49 @@ def make_envpool(config: dict, info: EnvInfo):
     return envpool.make(config["env"], env_type="gymnasium", num_envs=len(env_seed),
                         batch_size=len(env_seed), env_seed=env_seed,
                         num_threads=config["env_threads"], **info.kwargs)
+
+
+def env_interface(config: dict) -> str:
+    """'xla' (envpool's XLA custom calls) or 'callback' (envpool's Python step in an io_callback).
+    `auto` takes xla on CPU and callback elsewhere: on an H200 (jax 0.11.2, envpool 1.2.5) the
+    XLA step ran but returned garbage (Pong scores of 0 and 9e-44), so GPUs go through the host."""
+    choice = config.get("env_interface", "auto")
+    if choice == "auto":
+        return "xla" if jax.default_backend() == "cpu" else "callback"
+    return choice
+
+
+def make_env_step(env, config: dict, info: EnvInfo):
+    """(handle, step) with step(handle, actions) -> (handle, (obs, reward, terminated, truncated,
+    raw reward, game over)) for all num_seeds * num_envs envs, callable inside jit. `handle`
+    orders the XLA steps; the callback steps are ordered io_callbacks and pass it through."""
+    n = config["num_seeds"] * config["alg"]["num_envs"]
+
+    def unpack(reward, term, trunc, out):  # envpool's info: unclipped reward, game end (Atari)
+        return (reward, term.astype(bool), trunc.astype(bool), out.get("reward", reward),
+                out.get("terminated", term).astype(bool))
+
+    if env_interface(config) == "xla":
+        handle, _, _, xla_step = env.xla()
+        env_ids = jnp.arange(n, dtype=jnp.int32)
+
+        def step(handle, actions):
+            handle, (obs, reward, term, trunc, out) = xla_step(handle, actions, env_ids)
+            return handle, (obs,) + unpack(reward, term, trunc, out)
+        return handle, step
+
+    vec = lambda dtype: jax.ShapeDtypeStruct((n,), dtype)  # noqa: E731
+    shapes = (jax.ShapeDtypeStruct((n,) + info.obs_shape, info.obs_dtype), vec(jnp.float32),
+              vec(jnp.bool_), vec(jnp.bool_), vec(jnp.float32), vec(jnp.bool_))
+
+    def host_step(actions):
+        obs, reward, term, trunc, out = env.step(np.asarray(actions))
+        return tuple(np.asarray(x, s.dtype) for x, s in zip(
+            (obs,) + unpack(reward, term, trunc, out), shapes))
+
+    def step(handle, actions):
+        return handle, io_callback(host_step, shapes, actions, ordered=True)
+    return np.zeros((), np.int32), step
 
 
 # ----------------------------------------------------------------------------------------------
@@ -360,8 +406,7 @@ def make_trainer(config: dict, log_fn: Callable | None = None) -> Trainer:
     sizes = schedule_sizes(config)
     num_seeds, num_envs, num_steps = config["num_seeds"], alg["num_envs"], alg["num_steps"]
     env = make_envpool(config, info)
-    handle, _, _, xla_step = env.xla()
-    env_ids = jnp.arange(num_seeds * num_envs, dtype=jnp.int32)
+    handle, env_step_fn = make_env_step(env, config, info)
 
     network = QNetwork(info.num_actions, image=len(info.obs_shape) == 3,
                        hidden=tuple(alg["mlp_hidden"]))
@@ -432,17 +477,13 @@ def make_trainer(config: dict, log_fn: Callable | None = None) -> Trainer:
             handle, obs, score, clipped, prev_done = carry
             q = q_all(ts.params, obs)
             action = jax.vmap(eps_greedy, in_axes=(0, 0, None))(key, q, eps).astype(jnp.int32)
-            handle, (next_obs, reward, term, trunc, out) = xla_step(
-                handle, action.reshape(-1), env_ids)
-            reward, term, trunc = per_seed(reward), per_seed(term), per_seed(trunc)
-            term, trunc = term.astype(bool), trunc.astype(bool)
-            raw = per_seed(out["reward"]) if "reward" in out else reward  # unclipped (Atari)
-            game_end = per_seed(out["terminated"]).astype(bool) if "terminated" in out else term
+            handle, out = env_step_fn(handle, action.reshape(-1))
+            next_obs, reward, term, trunc, raw, game_end = map(per_seed, out)  # raw: unclipped
             game_over = game_end | trunc
             score, clipped, done = score + raw, clipped + reward, term | trunc
             tr = Transition(obs, action, reward, term, done, ~prev_done, q, game_over,
                             jnp.where(game_over, score, 0.0), jnp.where(game_over, clipped, 0.0))
-            carry = (handle, per_seed(next_obs), jnp.where(game_over, 0.0, score),
+            carry = (handle, next_obs, jnp.where(game_over, 0.0, score),
                      jnp.where(game_over, 0.0, clipped), done)
             return carry, tr
 
@@ -528,7 +569,8 @@ METRIC_FIELDS = ["seed", "update", "env_steps", "wall_time", "eval_return", "tra
 FINITE_CHECKS = [("finite_loss", "loss"), ("finite_params", "Q-network parameters")]
 CHECKPOINT = "checkpoint.safetensors"
 # Settings that may change when a run is resumed: they do not affect what is trained.
-RESUME_FREE = ("mode", "run_dir", "resume", "checkpoint_every", "eval", "wandb", "env_threads")
+RESUME_FREE = ("mode", "run_dir", "resume", "checkpoint_every", "eval", "wandb", "env_threads",
+               "env_interface")
 
 
 def count(n: float) -> str:
@@ -809,7 +851,7 @@ def run(config: dict, run_dir: Path) -> dict:
         final_human_normalized=nan_to_none([human_normalized(config["env"], f) for f in finals]),
         env_steps=env_steps, train_seconds=wall,
         compile_seconds=logger.t0 + elapsed - t,
-        steps_per_second=env_steps * config["num_seeds"] / wall, envpool_interface="xla",
+        steps_per_second=env_steps * config["num_seeds"] / wall, envpool_interface=env_interface(config),
         resumed_at_chunk=start if resume else None,
         device=str(jax.devices()[0].device_kind), backend=jax.default_backend())
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=2))

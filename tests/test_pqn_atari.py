@@ -209,6 +209,7 @@ def test_preset_is_the_authors():
     (["alg.num_steps=-4"], "alg.num_steps must be a positive"),
     (["num_seeds=0"], "num_seeds must be a positive"),
     (["alg.eps_decay=0"], "alg.eps_decay must lie in"),
+    (["env_interface=ffi"], "env_interface must be 'auto', 'xla' or 'callback'"),
     (["alg.lam=1.5"], "alg.lam must lie in"),
     (["wandb.mode=cloud"], "wandb.mode must be"),
 ])
@@ -310,6 +311,23 @@ def test_same_seed_reproduces_identical_metrics(env):
         config["seed"] = 1
         _, mc = train(config)
         assert not np.array_equal(np.asarray(ma["loss"]), np.asarray(mc["loss"]))
+
+
+@pytest.mark.parametrize("env", ["LunarLander-v3", pytest.param("Pong-v5", marks=pytest.mark.slow)])
+def test_callback_interface_trains_exactly_as_the_xla_one(env):
+    """env_interface=callback (envpool's Python step in an io_callback, the GPU default) must give
+    the same episodes, metrics and parameters as envpool's XLA step."""
+    steps = "alg.total_timesteps=64" if env == "Pong-v5" else "alg.total_timesteps=512"
+    assert pqn.env_interface(atari_config()) == "xla"  # auto, on this CPU
+    ra, ma = train(atari_config(steps, "env_interface=xla", env=env))
+    rb, mb = train(atari_config(steps, "env_interface=callback", env=env))
+    for key in ma:
+        np.testing.assert_array_equal(np.asarray(ma[key]), np.asarray(mb[key]), err_msg=key)
+    for a, b in zip(jax.tree.leaves(ra.ts.params), jax.tree.leaves(rb.ts.params)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    np.testing.assert_array_equal(np.asarray(ra.obs), np.asarray(rb.obs))
+    if env == "LunarLander-v3":
+        assert np.asarray(ma["episodes"]).sum() > 0  # episodes ended, so resets were compared too
 
 
 def test_command_line_run(tmp_path):
