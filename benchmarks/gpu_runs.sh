@@ -5,8 +5,8 @@
 #   bash benchmarks/gpu_runs.sh status RUNS_DIR          # last progress line of each run
 #   bash benchmarks/gpu_runs.sh collect RUNS_DIR OUT.tgz # metrics, summaries and logs in one archive
 #   bash benchmarks/gpu_runs.sh scaling OUT_DIR          # CheetahRun on 1 vs all GPUs (data-parallel)
-#   bash benchmarks/gpu_runs.sh atari RUNS_DIR           # Atari: readable-vs-full speed pair, then Pong
-#                                                        # and Breakout (1e7 steps) side by side, in the background
+#   bash benchmarks/gpu_runs.sh atari RUNS_DIR           # Atari: readable-vs-full speed pair, then ATARI_GAMES (Pong
+#                                                        # Breakout; ATARI_STEPS 1e7) side by side, in the background
 # The four tasks train concurrently, one process each, sharing the GPU.
 set -uo pipefail
 cmd=$1; shift
@@ -31,7 +31,7 @@ case $cmd in
     runs=$1; mkdir -p "$runs"
     setsid nohup bash -c "
       python benchmarks/simplified_speed.py --pairs atari --out '$runs/bench_simplified_atari.json' > '$runs/pair.log' 2>&1
-      for game in Pong Breakout; do
+      for game in ${ATARI_GAMES:-Pong Breakout}; do
         python purejaxql/pqn_atari.py env=\$game-v5 alg.total_timesteps=${ATARI_STEPS:-10000000} num_logs=40 \
           env_threads=${ATARI_THREADS:-8} hydra.run.dir='$runs/'\$game > '$runs/'\$game.log 2>&1 &
       done; wait" > "$runs/atari.log" 2>&1 < /dev/null &

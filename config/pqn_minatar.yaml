@@ -1,12 +1,21 @@
 # PQN on the MinAtar games of gymnax.
 #   python purejaxql/pqn_minatar.py env=Breakout-MinAtar [num_seeds=10] [alg.lr=1e-3]
 # `env`: Breakout-MinAtar, Asterix-MinAtar, Freeway-MinAtar or SpaceInvaders-MinAtar.
-# The resolved config is saved in the run directory.
+# The resolved config is saved in the run directory (run_dir); resume, eval and plot use it:
+#   python purejaxql/pqn_minatar.py env=Breakout-MinAtar run_dir=runs/x resume=true
+#   python purejaxql/pqn_minatar.py mode=eval|plot run_dir=runs/x
 env: Breakout-MinAtar
 
 seed: 0
 num_seeds: 1                # seeds vmapped in one jit (seed, seed+1, ...)
 num_evals: 20               # greedy evaluations during training (the last is the final one)
+
+mode: train                 # train | eval | plot (the last two use an existing run_dir)
+run_dir: runs/pqn_minatar/${env}/${now:%Y-%m-%d_%H-%M-%S}_s${seed}  # this run's directory
+resume: false               # true: continue the interrupted run in run_dir from its last checkpoint
+checkpoint_every: 1         # evaluation chunks between checkpoints (the last chunk always writes one)
+eval:
+  episodes: 100             # mode=eval: episodes of the greedy policy per seed
 
 parallel:                   # several GPUs (one device: the same code on a one-device mesh)
   mode: data                # data: split each seed's envs over the devices, average gradients;
@@ -45,9 +54,10 @@ alg:
 
 hydra:
   run:
-    dir: runs/pqn_minatar/${env}/${now:%Y-%m-%d_%H-%M-%S}_s${seed}
+    dir: ${run_dir}
   sweep:
     dir: runs/pqn_minatar/multirun/${now:%Y-%m-%d_%H-%M-%S}
     subdir: ${env}_s${seed}_${hydra.job.num}
+  output_subdir: .hydra/${mode}  # eval/plot in a run directory keep the training's record
   job:
     chdir: false

@@ -12,9 +12,11 @@ rollout, and no replay buffer or target network:
 
 The file reads top to bottom: games and validation, the Q-network, the environment wrapper
 (auto-reset that keeps the true final observation, own time limit), Q(lambda) targets, losses
-and schedules, `make_train` (one jitted function: lax.scan over evaluation chunks, each chunk
-vmapped over seeds of a lax.scan over updates -- rollout scan, target scan, epochs x minibatches
-scans -- then a greedy evaluation on separate envs), logging and `main`.
+and schedules, `make_trainer` (`init`, and `run_chunk`: one evaluation chunk, vmapped over seeds,
+as a lax.scan over updates -- rollout scan, target scan, epochs x minibatches scans -- then a
+greedy evaluation on separate envs; `train` runs every chunk in one jitted lax.scan), logging and
+checkpoints, `run` (a Python loop over chunks that checkpoints between them and can resume), the
+modes that use a run directory (eval, learning curve) and `main`.
 
 Several devices (`parallel.mode`): `data` splits every seed's envs over the devices with
 shard_map, each device rolls out and computes targets for its envs, and gradients (and the
@@ -26,10 +28,13 @@ on different devices instead. One device runs the same code on a one-device mesh
     python purejaxql/pqn_minatar.py env=Asterix-MinAtar num_seeds=10 alg.lr=1e-3
     python purejaxql/pqn_minatar.py -m env=Breakout-MinAtar,Freeway-MinAtar seed=0,1,2
     python purejaxql/pqn_minatar.py parallel.mode=seeds num_seeds=8   # seeds over all GPUs
+    python purejaxql/pqn_minatar.py env=Breakout-MinAtar run_dir=runs/x resume=true
+    python purejaxql/pqn_minatar.py mode=eval|plot run_dir=runs/x
 """
 
 import csv
 import json
+import os
 import time
 from functools import partial
 from pathlib import Path
@@ -69,9 +74,10 @@ def validate(config: dict) -> None:
                 "conv_filters", "conv_kernel", "hidden", "total_timesteps"):
         if not (isinstance(alg[key], (int, float)) and alg[key] > 0):
             raise ConfigError(f"alg.{key} must be a positive number, got {alg[key]!r}.")
-    for key in ("num_seeds", "num_evals"):
-        if not (isinstance(config[key], int) and config[key] > 0):
-            raise ConfigError(f"{key} must be a positive integer, got {config[key]!r}.")
+    for key in ("num_seeds", "num_evals", "checkpoint_every"):
+        value = config.get(key, 1)
+        if not (isinstance(value, int) and value > 0):
+            raise ConfigError(f"{key} must be a positive integer, got {value!r}.")
     batch = alg["num_envs"] * alg["num_steps"]
     if batch % alg["num_minibatches"]:
         raise ConfigError(
@@ -348,11 +354,24 @@ def schedule_sizes(config: dict) -> dict:
                 updates_per_chunk=updates_per_chunk, num_updates=num_chunks * updates_per_chunk)
 
 
-def make_train(config: dict, log_fn: Callable | None = None, env=None):
-    """Return `train(rng) -> (final TrainState per seed, metrics [chunks, seeds])`, jit-able.
+class Trainer(NamedTuple):
+    """What `make_trainer` builds. All TrainStates hold every seed (leading axis `num_seeds`)."""
+
+    sizes: dict  # schedule_sizes(config)
+    init: Callable  # init(rng) -> TrainState of all seeds
+    run_chunk: Callable  # run_chunk(ts) -> (ts, metrics per seed): one evaluation chunk
+    train: Callable  # train(rng) -> (final ts, metrics [chunks, seeds]): every chunk in one scan
+    evaluate: Callable  # evaluate(params, rng, n) -> n greedy episode returns (one seed)
+    network: nn.Module
+
+
+def make_trainer(config: dict, env=None, log_fn: Callable | None = None) -> Trainer:
+    """Build the jit-able pieces of training (see Trainer). `run` drives `init` and `run_chunk`
+    from a Python loop over chunks (checkpointing between them); `train` runs every chunk inside
+    one `lax.scan`, calling `log_fn(chunk, metrics)` on the host after each, for tests and
+    benchmarks. Both give the same chunks from the same state.
 
     `env`, a (gymnax env, env params) pair, replaces the game named by config['env'] (for tests).
-    `log_fn(chunk, metrics)` is called on the host after every chunk.
     """
     validate(config)
     alg = config["alg"]
@@ -368,8 +387,7 @@ def make_train(config: dict, log_fn: Callable | None = None, env=None):
     n_split = len(devices) if split_envs else 1
     split = EnvSplit(num_envs // n_split, n_split)
     train_env = VecEnv(game, game_params, num_envs, split)
-    eval_env = VecEnv(game, game_params, alg["num_eval_envs"],
-                      EnvSplit(alg["num_eval_envs"] // n_split, n_split))
+    eval_split = EnvSplit(alg["num_eval_envs"] // n_split, n_split)
     local_batch = sizes["batch"] // n_split
 
     def across_devices(x, op=jax.lax.pmean):  # data-parallel: combine the devices' envs
@@ -386,7 +404,10 @@ def make_train(config: dict, log_fn: Callable | None = None, env=None):
     def init(rng) -> TrainState:
         rng, k_net, k_env = jax.random.split(rng, 3)
         params = network.init(k_net, jnp.zeros(obs_shape))
-        return TrainState(params, tx.init(params), train_env.reset(k_env), jnp.asarray(0), rng)
+        ts = TrainState(params, tx.init(params), train_env.reset(k_env), jnp.asarray(0), rng)
+        # no weakly typed leaves (gymnax's states have some): a state restored from a checkpoint
+        # then has exactly init's types, and run_chunk compiles (and caches) once for both
+        return jax.tree.map(lambda x: jax.lax.convert_element_type(x, x.dtype), ts)
 
     def update_step(ts: TrainState, _):
         eps = epsilon(ts.update / sizes["num_updates"], alg["eps_start"], alg["eps_end"],
@@ -440,8 +461,10 @@ def make_train(config: dict, log_fn: Callable | None = None, env=None):
                        return_sum=across_devices(traj.episode_return.sum(), jax.lax.psum))
         return TrainState(params, opt_state, env_state, ts.update + 1, rng), metrics
 
-    def evaluate(params, rng):
-        """Mean undiscounted return of one greedy episode per eval env (at most the time limit)."""
+    def evaluate(params, rng, num_episodes=alg["num_eval_envs"], env_split=None):
+        """Undiscounted return of one greedy episode (at most the time limit) in each of
+        `num_episodes` envs (this device's part of them with `env_split`)."""
+        eval_env = VecEnv(game, game_params, num_episodes, env_split)
 
         def cond(carry):
             _, _, alive, t, _ = carry
@@ -460,18 +483,18 @@ def make_train(config: dict, log_fn: Callable | None = None, env=None):
         n = eval_env.num_envs
         carry = (eval_env.reset(k_reset), jnp.zeros(n), jnp.ones(n, bool), jnp.asarray(0), rng)
         _, ret, _, _, _ = jax.lax.while_loop(cond, body, carry)
-        return across_devices(ret.mean())
+        return ret
 
     def finite(tree):
         return jnp.all(jnp.asarray([jnp.isfinite(x).all() for x in jax.tree.leaves(tree)]))
 
-    def run_chunk(ts: TrainState):
+    def run_chunk_seed(ts: TrainState):
         ts, m = jax.lax.scan(update_step, ts, None, sizes["updates_per_chunk"])
         rng, k_eval = jax.random.split(ts.rng)
         ts = ts._replace(rng=rng)
         metrics = {k: m[k].mean() for k in ("td_loss", "q_mean", "target_mean")}
         metrics.update(
-            eval_return=evaluate(ts.params, k_eval),
+            eval_return=across_devices(evaluate(ts.params, k_eval, env_split=eval_split).mean()),
             train_return=m["return_sum"].sum() / m["episodes"].sum(),  # NaN if none ended
             train_episodes=m["episodes"].sum(), epsilon=m["epsilon"][-1],
             lr=lr(ts.update * alg["num_epochs"] * alg["num_minibatches"]),
@@ -481,7 +504,8 @@ def make_train(config: dict, log_fn: Callable | None = None, env=None):
         return ts, metrics
 
     # Where the [seeds, ...] arrays live: data-parallel, everything is replicated but the env
-    # states, split along their env axis; seeds-parallel, every array is split along its seeds.
+    # states (every leaf has an env axis), split along their env axis; seeds-parallel, every
+    # array is split along its seeds.
     if split_envs:
         state_spec = TrainState(P(), P(), P(None, AXIS), P(), P())
         seed_spec = metric_spec = P()
@@ -492,29 +516,44 @@ def make_train(config: dict, log_fn: Callable | None = None, env=None):
     # follows from averaging gradients and statistics, and tests/test_parallel.py checks it.
     shard = partial(jax.shard_map, mesh=mesh, check_vma=False)
     init_all = shard(jax.vmap(init), in_specs=(seed_spec,), out_specs=state_spec)
-    chunk_all = shard(jax.vmap(run_chunk), in_specs=(state_spec,), out_specs=(state_spec, metric_spec))
+
+    def init_seeds(rng) -> TrainState:
+        return init_all(jax.random.split(rng, config["num_seeds"]))
+
+    run_chunk = shard(jax.vmap(run_chunk_seed), in_specs=(state_spec,),
+                      out_specs=(state_spec, metric_spec))
 
     def train(rng):
-        ts = init_all(jax.random.split(rng, config["num_seeds"]))
-
         def chunk(ts, i):
-            ts, metrics = chunk_all(ts)
+            ts, metrics = run_chunk(ts)
             if log_fn is not None:
                 jax.debug.callback(log_fn, i, metrics, ordered=True)
             return ts, metrics
 
-        return jax.lax.scan(chunk, ts, jnp.arange(sizes["num_chunks"]))
+        return jax.lax.scan(chunk, init_seeds(rng), jnp.arange(sizes["num_chunks"]))
 
-    return train
+    return Trainer(sizes, init_seeds, run_chunk, train, evaluate, network)
+
+
+def make_train(config: dict, log_fn: Callable | None = None, env=None):
+    """Return `train(rng) -> (final TrainState per seed, metrics [chunks, seeds])`, jit-able:
+    every chunk in one jitted scan (see make_trainer). `env`, a (gymnax env, env params) pair,
+    replaces the game named by config['env'] (for tests); `log_fn(chunk, metrics)` is called on
+    the host after every chunk."""
+    return make_trainer(config, env, log_fn).train
 
 
 # ----------------------------------------------------------------------------------------------
-# Logging, run directory, main
+# Logging, checkpoints and the run directory
 # ----------------------------------------------------------------------------------------------
 
+ALGORITHM = "pqn_minatar"  # the name under which purejaxql.compare groups these runs
 METRIC_FIELDS = ["seed", "update", "env_steps", "wall_time", "eval_return", "train_return",
                  "train_episodes", "td_loss", "q_mean", "target_mean", "epsilon", "lr"]
 FINITE_CHECKS = [("finite_loss", "TD loss"), ("finite_params", "Q-network parameters")]
+CHECKPOINT = "checkpoint.safetensors"
+# Settings that may change when a run is resumed: they do not affect what is trained.
+RESUME_FREE = ("mode", "run_dir", "resume", "checkpoint_every", "eval", "wandb", "parallel")
 
 
 def count(n: float) -> str:
@@ -525,19 +564,22 @@ def count(n: float) -> str:
 
 
 class RunLogger:
-    """Host-side callback: writes one metrics row per seed per chunk, prints a progress line,
-    logs to wandb if enabled, and stops the run on NaN/Inf after saving what was logged."""
+    """Host-side logger: writes one metrics row per seed per chunk, prints a progress line,
+    logs to wandb if enabled, and stops the run on NaN/Inf after saving what was logged.
+    `rows`: the rows a resumed run keeps (already in metrics.csv, which is then appended to)."""
 
-    def __init__(self, config, sizes, run_dir: Path | None, wandb_run=None, print_fn=print):
+    def __init__(self, config, sizes, run_dir: Path | None, wandb_run=None, print_fn=print,
+                 rows: list | None = None):
         self.config, self.sizes, self.wandb, self.print = config, sizes, wandb_run, print_fn
         self.path = None if run_dir is None else Path(run_dir) / "metrics.csv"
-        self.rows, self.t0 = [], None
-        if self.path is not None:
+        self.rows, self.t0 = list(rows or []), None
+        if self.path is not None and rows is None:
             with open(self.path, "w", newline="") as f:
                 csv.writer(f).writerow(METRIC_FIELDS)
 
-    def start(self):
-        self.t0 = time.time()
+    def start(self, elapsed: float = 0.0):
+        """Start the wall clock, `elapsed` seconds in (a resumed run's time so far)."""
+        self.t0 = time.time() - elapsed
 
     def __call__(self, chunk, metrics):
         chunk = int(chunk)
@@ -579,30 +621,137 @@ class RunLogger:
                 )
 
 
-def save_final(ts: TrainState, config: dict, run_dir: Path) -> list[Path]:
-    """Q-network parameters, one safetensors file per seed (keys like q/Conv_0/kernel)."""
+def read_metrics(path: Path) -> list[dict]:
+    """metrics.csv as a list of rows (numbers as float, seed/update/env_steps as int)."""
+    with open(path, newline="") as f:
+        return [{k: (int(float(v)) if k in ("seed", "update", "env_steps") else float(v))
+                 for k, v in row.items()} for row in csv.DictReader(f)]
+
+
+def read_yaml(path: Path) -> dict:
+    import yaml
+
+    return (yaml.safe_load(path.read_text()) or {}) if path.exists() else {}
+
+
+def to_host(tree):
+    """NumPy copies of (possibly sharded) arrays: whole arrays, also where they span hosts."""
+    from jax.experimental.multihost_utils import process_allgather
+
+    return process_allgather(tree, tiled=True)
+
+
+def save_params(ts: TrainState, config: dict, run_dir: Path) -> list[Path]:
+    """Q-network parameters, one safetensors file per seed (keys like q/Conv_0/kernel), each
+    written to a temporary file and renamed."""
     from flax.core import unfreeze
     from flax.traverse_util import flatten_dict
     from safetensors.numpy import save_file
 
-    from jax.experimental.multihost_utils import process_allgather
-
-    all_params = process_allgather(ts.params, tiled=True)  # numpy, also across hosts
+    all_params = to_host(ts.params)  # numpy, also across hosts
     paths = []
     for i in range(config["num_seeds"]):
         params = unfreeze(jax.tree.map(lambda x: np.asarray(x[i]), all_params))["params"]
         tensors = {f"q/{k}": np.ascontiguousarray(v)
                    for k, v in flatten_dict(params, sep="/").items()}
         path = run_dir / f"params_seed{config['seed'] + i}.safetensors"
-        save_file(tensors, str(path))
+        save_file(tensors, str(path.with_suffix(".tmp")))
+        os.replace(path.with_suffix(".tmp"), path)
         paths.append(path)
     return paths
 
 
-def run(config: dict, run_dir: Path) -> dict:
-    """Train with `config`, writing config.yaml, metrics.csv, params and summary.json."""
+def save_checkpoint(ts: TrainState, run_dir: Path, chunks_done: int, update: int,
+                    wall_time: float) -> Path:
+    """Everything needed to continue exactly: the whole TrainState of all seeds (parameters,
+    optimiser states, the training envs' gymnax states and last observations, episode step
+    counters and returns, update counter, RNG), one tensor per leaf named by its path, written
+    atomically; where the run stands goes in the file's metadata."""
+    from safetensors.numpy import save_file
+
+    leaves, _ = jax.tree_util.tree_flatten_with_path(jax.device_get(ts))
+    tensors = {jax.tree_util.keystr(path): np.array(x) for path, x in leaves}
+    meta = dict(chunks_done=chunks_done, update=update, wall_time=wall_time)
+    tmp = run_dir / (CHECKPOINT + ".tmp")
+    save_file(tensors, str(tmp), metadata={k: json.dumps(v) for k, v in meta.items()})
+    os.replace(tmp, run_dir / CHECKPOINT)
+    return run_dir / CHECKPOINT
+
+
+def load_checkpoint(run_dir: Path, template) -> tuple[TrainState, dict]:
+    """The TrainState saved by save_checkpoint, in the structure of `template` (a TrainState of
+    this config, e.g. init's or its jax.eval_shape), as NumPy arrays, and the checkpoint's
+    metadata."""
+    from safetensors import safe_open
+
+    paths, treedef = jax.tree_util.tree_flatten_with_path(template)
+    leaves = []
+    with safe_open(str(Path(run_dir) / CHECKPOINT), framework="numpy") as f:
+        meta = {k: json.loads(v) for k, v in f.metadata().items()}
+        names = set(f.keys())
+        for path, spec in paths:
+            name = jax.tree_util.keystr(path)
+            x = f.get_tensor(name) if name in names else None
+            if x is None or x.shape != spec.shape or x.dtype != spec.dtype:
+                raise ConfigError(
+                    f"The checkpoint in {run_dir} does not fit this config and code (state "
+                    f"{name} is {'missing' if x is None else f'{x.dtype}{list(x.shape)}'}, "
+                    f"expected {spec.dtype}{list(spec.shape)}).")
+            leaves.append(x)
+    return jax.tree_util.tree_unflatten(treedef, leaves), meta
+
+
+def config_difference(saved: dict, config: dict) -> str | None:
+    """The first training setting that differs between two configs, or None."""
+    def flat(d, prefix=""):
+        out = {}
+        for k, v in d.items():
+            out.update(flat(v, f"{prefix}{k}.") if isinstance(v, dict) else {f"{prefix}{k}": v})
+        return out
+
+    a, b = flat(saved), flat(config)
+    for key in sorted(set(a) | set(b)):
+        if key in RESUME_FREE or key.split(".")[0] in RESUME_FREE:
+            continue
+        if a.get(key, "<unset>") != b.get(key, "<unset>"):
+            return (f"{key} is {a.get(key, '<unset>')!r} in the run's config.yaml but "
+                    f"{b.get(key, '<unset>')!r} now")
+    return None
+
+
+def prepare_resume(config: dict, run_dir: Path) -> None:
+    """Stop in one sentence unless run_dir holds a checkpoint of this very config."""
+    if not (run_dir / CHECKPOINT).exists():
+        raise ConfigError(f"Cannot resume {run_dir}: it holds no {CHECKPOINT} (the run stopped "
+                          f"before its first checkpoint), so start it again without resume=true.")
+    diff = config_difference(read_yaml(run_dir / "config.yaml"), config)
+    if diff:
+        raise ConfigError(f"Cannot resume {run_dir}: {diff}, so repeat the original command "
+                          f"line with run_dir=... resume=true.")
+
+
+def truncate_metrics(path: Path, update: int) -> list[dict]:
+    """Keep the metrics rows up to `update` (a run may have logged rows past its last
+    checkpoint before it died); returns the kept rows."""
+    if not path.exists():
+        raise ConfigError(f"Cannot resume: {path} is missing.")
+    header, *lines = path.read_text().splitlines(keepends=True)
+    col = header.strip().split(",").index("update")
+    kept = [line for line in lines if int(float(line.split(",")[col])) <= update]
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(header + "".join(kept))
+    os.replace(tmp, path)
+    return read_metrics(path)
+
+
+def run(config: dict, run_dir: Path, env=None) -> dict:
+    """Train with `config`, writing config.yaml, metrics.csv, a checkpoint and the latest
+    params every `checkpoint_every` chunks, summary.json and learning_curve.png to run_dir.
+    With config['resume'], continue run_dir's interrupted run from its last checkpoint. A
+    Python loop drives the jitted, seed-vmapped run_chunk; `env` as in make_trainer."""
     import yaml
 
+    run_dir = Path(run_dir)
     validate(config)
     if config["parallel"]["distributed"]:  # one process per host, all running this same command
         par = config["parallel"]
@@ -612,11 +761,18 @@ def run(config: dict, run_dir: Path) -> dict:
               f"{jax.local_device_count()} local of {jax.device_count()} devices.")
         if jax.process_index() != 0:  # only the first process writes the run directory
             run_dir = run_dir / f"process{jax.process_index()}"
+    resume = bool(config.get("resume"))
+    if resume:
+        prepare_resume(config, run_dir)
+    elif (run_dir / CHECKPOINT).exists():
+        raise ConfigError(f"{run_dir} already holds a run's checkpoint; pass resume=true to "
+                          f"continue it, or choose another run_dir.")
     run_dir.mkdir(parents=True, exist_ok=True)
     if jax.default_backend() == "cpu":
         print("No GPU found: JAX runs on the CPU, where a full-size MinAtar run takes hours "
               "(running anyway).")
-    (run_dir / "config.yaml").write_text(yaml.safe_dump(config, sort_keys=False))
+    if not resume:
+        (run_dir / "config.yaml").write_text(yaml.safe_dump(config, sort_keys=False))
     wandb_run = None
     if config["wandb"]["mode"] != "disabled":
         try:
@@ -627,43 +783,145 @@ def run(config: dict, run_dir: Path) -> dict:
         wandb_run = wandb.init(project=config["wandb"]["project"], entity=config["wandb"]["entity"],
                                mode=config["wandb"]["mode"], config=config, dir=str(run_dir),
                                name=f"pqn_{config['env']}_s{config['seed']}")
-    sizes = schedule_sizes(config)
-    logger = RunLogger(config, sizes, run_dir, wandb_run)
-    train = make_train(config, log_fn=logger)
+    trainer = make_trainer(config, env)
+    sizes = trainer.sizes
+    rng = jax.random.PRNGKey(config["seed"])
+    t = time.time()
+    ts, rows, start, elapsed = jax.jit(trainer.init)(rng), None, 0, 0.0
+    if resume:  # the checkpoint's arrays, placed (sharded) exactly as a fresh state's
+        saved, meta = load_checkpoint(run_dir, ts)
+        ts = jax.device_put(saved, jax.tree.map(lambda x: x.sharding, ts))
+        rows = truncate_metrics(run_dir / "metrics.csv", meta["update"])
+        start, elapsed = meta["chunks_done"], meta["wall_time"]
+        print(f"Resuming {run_dir} after chunk {start}/{sizes['num_chunks']} (update "
+              f"{meta['update']}, {count(meta['update'] * sizes['batch'])} env steps).")
+    logger = RunLogger(config, sizes, run_dir, wandb_run, rows=rows)
     print(f"Compiling ({sizes['num_updates']} updates of {sizes['batch']} env steps, "
           f"{config['num_seeds']} seed(s), {sizes['num_chunks']} evaluations)...")
-    t = time.time()
-    compiled = jax.jit(train).lower(jax.random.PRNGKey(config["seed"])).compile()
+    run_chunk = jax.jit(trainer.run_chunk, donate_argnums=0).lower(ts).compile()
     print(f"Compiled in {time.time() - t:.0f}s; training.")
-    logger.start()
+    logger.start(elapsed)
+    every = config.get("checkpoint_every", 1)
     try:
-        ts, _ = jax.block_until_ready(compiled(jax.random.PRNGKey(config["seed"])))
-    except Exception as e:  # a callback error (e.g. divergence) arrives wrapped by XLA
-        message = str(e)
-        if "Training diverged" in message:
-            first = message[message.index("Training diverged"):].splitlines()[0]
-            raise SystemExit(first) from None
-        raise
+        for chunk in range(start, sizes["num_chunks"]):
+            ts, metrics = run_chunk(ts)
+            logger(chunk, to_host(metrics))
+            done = chunk + 1
+            if done % every == 0 or done == sizes["num_chunks"]:
+                state = to_host(ts)
+                save_checkpoint(state, run_dir, done, done * sizes["updates_per_chunk"],
+                                time.time() - logger.t0)
+                save_params(state, config, run_dir)
+    except FloatingPointError as e:  # divergence, after the metrics so far are written
+        raise SystemExit(str(e)) from None
     wall = time.time() - logger.t0
-    save_final(ts, config, run_dir)
     last = [r for r in logger.rows if r["update"] == sizes["num_updates"]]
     finals = np.array([r["eval_return"] for r in last])
     env_steps = sizes["num_updates"] * sizes["batch"]
-    summary = dict(env=config["env"], seeds=[r["seed"] for r in last],
+    summary = dict(algorithm=ALGORITHM, env=config["env"], seeds=[r["seed"] for r in last],
                    final_eval_return=finals.tolist(), final_eval_mean=float(finals.mean()),
                    final_eval_std=float(finals.std()), env_steps=env_steps,
-                   train_seconds=wall, compile_seconds=logger.t0 - t,
+                   train_seconds=wall, compile_seconds=logger.t0 + elapsed - t,
                    steps_per_second=env_steps * config["num_seeds"] / wall,
+                   resumed_at_chunk=start if resume else None,
                    device=str(jax.devices()[0].device_kind), backend=jax.default_backend(),
                    num_devices=len(select_devices(config)),
                    parallel_mode=config["parallel"]["mode"])
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=2))
+    plot_run(run_dir)
     print(f"Final eval return {summary['final_eval_mean']:.2f} ± {summary['final_eval_std']:.2f} "
           f"({len(finals)} seed(s)) after {wall:.0f}s; outputs in {run_dir}")
     if wandb_run is not None:
         wandb_run.summary.update(summary)
         wandb_run.finish()
     return summary
+
+
+# ----------------------------------------------------------------------------------------------
+# Using a run directory: evaluation, learning curve
+# ----------------------------------------------------------------------------------------------
+
+
+def load_run(run_dir: Path, env=None):
+    """A run directory's config, a Trainer for it and the latest Q-network parameters per seed:
+    [(seed, params)] from params_seed<N>.safetensors (rewritten with every checkpoint)."""
+    from flax.traverse_util import unflatten_dict
+    from safetensors.numpy import load_file
+
+    run_dir = Path(run_dir)
+    if not (run_dir / "config.yaml").exists():
+        raise ConfigError(f"{run_dir} is not a run directory of this script (no config.yaml); "
+                          f"pass run_dir=<a directory that pqn_minatar.py trained in>.")
+    config = read_yaml(run_dir / "config.yaml")
+    files = sorted(run_dir.glob("params_seed*.safetensors"),
+                   key=lambda p: int(p.stem.removeprefix("params_seed")))
+    if not files:
+        raise ConfigError(f"{run_dir} holds no params_seed<N>.safetensors yet (they are written "
+                          f"with every checkpoint).")
+    params = []
+    for path in files:
+        tree = unflatten_dict({tuple(k.split("/")): jnp.asarray(v)
+                               for k, v in load_file(str(path)).items()})
+        params.append((int(path.stem.removeprefix("params_seed")), {"params": tree["q"]}))
+    config["parallel"] = {**config["parallel"], "num_devices": 1, "distributed": False}
+    return config, make_trainer(config, env), params
+
+
+def evaluate_run(run_dir: Path, episodes: int, env=None) -> dict:
+    """Mean ± std of the undiscounted return over `episodes` episodes of the greedy policy, per
+    seed of the run (eval RNG = the seed); writes eval.json."""
+    if not (isinstance(episodes, int) and episodes > 0):
+        raise ConfigError(f"eval.episodes must be a positive integer, got {episodes!r}.")
+    config, trainer, params = load_run(run_dir, env)
+    evaluate = jax.jit(trainer.evaluate, static_argnums=2)
+    per_seed = []
+    for seed, q_params in params:
+        returns = np.asarray(evaluate(q_params, jax.random.PRNGKey(seed), episodes))
+        per_seed.append(dict(seed=seed, mean=float(returns.mean()), std=float(returns.std()),
+                             returns=returns.tolist()))
+        print(f"[{config['env']}] seed {seed}: eval return {returns.mean():.2f} ± "
+              f"{returns.std():.2f} over {episodes} episodes")
+    means = np.array([r["mean"] for r in per_seed])
+    result = dict(env=config["env"], episodes=episodes, mean=float(means.mean()),
+                  std_over_seeds=float(means.std()), seeds=per_seed)
+    (Path(run_dir) / "eval.json").write_text(json.dumps(result, indent=2))
+    print(f"Mean over {len(per_seed)} seed(s): {result['mean']:.2f} ± "
+          f"{result['std_over_seeds']:.2f}; written to {Path(run_dir) / 'eval.json'}")
+    return result
+
+
+def plot_run(run_dir: Path) -> Path:
+    """learning_curve.png: eval return vs env steps and vs wall-clock, each seed and the mean."""
+    from matplotlib.figure import Figure
+
+    run_dir = Path(run_dir)
+    if not (run_dir / "metrics.csv").exists():
+        raise ConfigError(f"{run_dir} holds no metrics.csv to plot.")
+    rows = read_metrics(run_dir / "metrics.csv")
+    if not rows:
+        raise ConfigError(f"{run_dir / 'metrics.csv'} has no rows yet.")
+    seeds = sorted({r["seed"] for r in rows})
+    updates = sorted({r["update"] for r in rows})
+    table = {(r["seed"], r["update"]): r for r in rows}
+    fig = Figure(figsize=(11, 4), layout="constrained")
+    for ax, x_key, label in zip(fig.subplots(1, 2), ("env_steps", "wall_time"),
+                                ("env steps (per seed)", "wall-clock seconds")):
+        for seed in seeds:
+            mine = [table[(seed, u)] for u in updates if (seed, u) in table]
+            ax.plot([r[x_key] for r in mine], [r["eval_return"] for r in mine], lw=0.8,
+                    alpha=0.5, label=f"seed {seed}")
+        full = [u for u in updates if all((s, u) in table for s in seeds)]
+        ax.plot([table[(seeds[0], u)][x_key] for u in full],
+                [np.mean([table[(s, u)]["eval_return"] for s in seeds]) for u in full],
+                color="black", lw=2, label="mean")
+        ax.set(xlabel=label, ylabel="eval return")
+        ax.grid(alpha=0.3)
+    ax.legend(fontsize="small")
+    game = read_yaml(run_dir / "config.yaml").get("env", run_dir.name)
+    fig.suptitle(f"{game}: greedy policy, {len(seeds)} seed(s)")
+    path = run_dir / "learning_curve.png"
+    fig.savefig(path, dpi=110)
+    return path
 
 
 def config_from_hydra(cfg) -> dict:
@@ -673,6 +931,8 @@ def config_from_hydra(cfg) -> dict:
     config["alg"]["total_timesteps"] = int(float(config["alg"]["total_timesteps"]))
     return config
 
+
+MODES = ("train", "eval", "plot")
 
 if __name__ == "__main__":
     import hydra
@@ -684,9 +944,19 @@ if __name__ == "__main__":
 
         logging.getLogger("jax").setLevel(logging.WARNING)
         config = config_from_hydra(cfg)
+        run_dir = Path(HydraConfig.get().runtime.output_dir)
+        mode = config["mode"]
         try:
-            validate(config)
-            run(config, Path(HydraConfig.get().runtime.output_dir))
+            if mode == "train":
+                config["run_dir"] = str(run_dir)
+                validate(config)
+                run(config, run_dir)
+            elif mode == "eval":
+                evaluate_run(run_dir, config["eval"]["episodes"])
+            elif mode == "plot":
+                print(f"Wrote {plot_run(run_dir)}")
+            else:
+                raise ConfigError(f"mode must be one of {', '.join(MODES)}, got {mode!r}.")
         except ConfigError as e:
             raise SystemExit(str(e)) from None
 
