@@ -203,7 +203,9 @@ def env_interface(config: dict) -> str:
 def make_env_step(env, config: dict, info: EnvInfo):
     """(handle, step) with step(handle, actions) -> (handle, (obs, reward, terminated, truncated,
     raw reward, game over)) for all num_seeds * num_envs envs, callable inside jit. `handle`
-    orders the XLA steps; the callback steps are ordered io_callbacks and pass it through."""
+    orders the steps: envpool's XLA handle, or for the callbacks a step counter that each
+    callback takes and returns (a data dependency; an ordered io_callback's effect token made
+    XLA's GPU compiler fail on an H100, 'Check failed: shape.IsArray() || shape.IsTuple()')."""
     n = config["num_seeds"] * config["alg"]["num_envs"]
 
     def unpack(reward, term, trunc, out):  # envpool's info: unclipped reward, game end (Atari)
@@ -223,13 +225,14 @@ def make_env_step(env, config: dict, info: EnvInfo):
     shapes = (jax.ShapeDtypeStruct((n,) + info.obs_shape, info.obs_dtype), vec(jnp.float32),
               vec(jnp.bool_), vec(jnp.bool_), vec(jnp.float32), vec(jnp.bool_))
 
-    def host_step(actions):
+    def host_step(handle, actions):
         obs, reward, term, trunc, out = env.step(np.asarray(actions))
-        return tuple(np.asarray(x, s.dtype) for x, s in zip(
+        return np.asarray(handle + 1, np.int32), tuple(np.asarray(x, s.dtype) for x, s in zip(
             (obs,) + unpack(reward, term, trunc, out), shapes))
 
     def step(handle, actions):
-        return handle, io_callback(host_step, shapes, actions, ordered=True)
+        return io_callback(host_step, (jax.ShapeDtypeStruct((), jnp.int32), shapes),
+                           handle, actions)
     return np.zeros((), np.int32), step
 
 
@@ -397,7 +400,7 @@ def make_trainer(config: dict, log_fn: Callable | None = None) -> Trainer:
     from a Python loop over chunks, checkpointing between them: envpool's XLA handle is an array
     in the Runner, threaded from one call to the next, so the first envpool step follows the
     reset and every later one follows the step before. `train` runs every chunk inside one jit
-    (resetting the envs through an ordered io_callback first), calling `log_fn(chunk, metrics)`
+    (resetting the envs through an io_callback first), calling `log_fn(chunk, metrics)`
     on the host after each chunk, for tests and benchmarks.
     """
     validate(config)
@@ -534,7 +537,7 @@ def make_trainer(config: dict, log_fn: Callable | None = None) -> Trainer:
         ts = init_all(rng)
         obs = io_callback(
             reset_envs, jax.ShapeDtypeStruct((num_seeds * num_envs,) + info.obs_shape,
-                                             info.obs_dtype), ordered=True)
+                                             info.obs_dtype))
         # the first envpool step must follow the reset: make the handle depend on it
         env_handle, obs = jax.lax.optimization_barrier((jnp.asarray(handle), obs))
         runner = runner_from(ts, env_handle, obs, 0)
