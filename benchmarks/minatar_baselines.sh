@@ -9,8 +9,9 @@
 # to OUT_DIR/logs/<algorithm>_<game>.log, the report to OUT_DIR/report/ (report.md and
 # curves_<game>.png). The runs go one after another (clean wall-clock for the curves vs time),
 # game by game with all three algorithms, so a session that stops early still holds complete
-# comparisons for the first games; a run whose summary.json exists is skipped, so calling the
-# script again resumes. Environment: GAMES, ALGS, SEEDS (2), STEPS (1e7), PYTHON (python3);
+# comparisons for the first games; a run whose summary.json exists is skipped and an
+# interrupted pqn_minatar run continues from its checkpoint, so calling the script again resumes.
+# Environment: GAMES, ALGS, SEEDS (2), STEPS (1e7), PYTHON (python3);
 # REPORT_ONLY=1 only rebuilds the report.
 set -uo pipefail
 out=${1:?usage: bash benchmarks/minatar_baselines.sh OUT_DIR [Hydra overrides...]}
@@ -28,9 +29,10 @@ if [ "${REPORT_ONLY:-0}" != 1 ]; then
     for alg in $ALGS; do
       dir="$out/$alg/$game"
       if [ -f "$dir/summary.json" ]; then echo "== $alg $game: done before, skipped"; continue; fi
-      echo "== $alg $game ($(date +%H:%M:%S))"
+      resume=(); [ -f "$dir/checkpoint.safetensors" ] && resume=(resume=true)  # pqn_minatar's
+      echo "== $alg $game ($(date +%H:%M:%S))${resume:+ resumed}"
       "$PYTHON" "purejaxql/$alg.py" env="$game" num_seeds="$SEEDS" alg.total_timesteps="$STEPS" \
-        hydra.run.dir="$dir" "$@" > "$out/logs/${alg}_${game}.log" 2>&1
+        hydra.run.dir="$dir" "${resume[@]}" "$@" >> "$out/logs/${alg}_${game}.log" 2>&1
       status=$?
       grep -a -E "^Compiled|^Final|Error|error" "$out/logs/${alg}_${game}.log" | tail -n 3
       [ $status -eq 0 ] || echo "!! $alg $game exited with status $status (see $out/logs/${alg}_${game}.log)"
