@@ -89,7 +89,7 @@ def test_resumed_run_continues_the_metrics_and_equals_the_uninterrupted_run(
         pqn.run(config, tmp_path, **ENV)
     other = compose(overrides=PENDULUM + ["resume=true", "alg.lr_start=0.002"])
     with pytest.raises(pqn.ConfigError, match=r"Cannot resume .*: alg.lr_start is 0.0001 in the "
-                                              r"run's config.yaml but 0.002 now, so repeat"):
+                                              r"run's config.yaml but 0.002 now, so resume it with"):
         pqn.run(other, tmp_path, **ENV)
 
     resumed = compose(overrides=PENDULUM + ["resume=true", "checkpoint_every=1"])
@@ -119,6 +119,37 @@ def test_resume_without_checkpoint_says_so(tmp_path):
     config = compose(overrides=PENDULUM + ["resume=true"])
     with pytest.raises(pqn.ConfigError, match="holds no checkpoint.safetensors .* without resume=true"):
         pqn.run(config, tmp_path, **ENV)
+
+
+def test_resume_run_dir_shorthand_trains_with_the_runs_own_config(tmp_path):
+    """`resume=<run dir>` (the issue's form) needs no repeat of the original command: the
+    settings come from config.yaml, resume-free ones from the command line, and any other
+    setting given must agree with config.yaml."""
+    assert pqn.expand_resume(["resume=runs/x", "wandb.mode=offline"]) == [
+        "run_dir=runs/x", "resume=true", "wandb.mode=offline"]
+    assert pqn.expand_resume(["resume=true", "seed=1"]) == ["resume=true", "seed=1"]
+    import yaml
+
+    saved = compose(overrides=PENDULUM)
+    (tmp_path / "config.yaml").write_text(yaml.safe_dump(saved))
+    given = [f"run_dir={tmp_path}", "resume=true", "checkpoint_every=3", "num_seeds=2",
+             "env.menagerie_path=/m"]
+    composed = compose(overrides=given)  # the default task, small config not repeated
+    config = pqn.resumed_config(tmp_path, composed, given)
+    assert config["checkpoint_every"] == 3 and config["env"]["menagerie_path"] == "/m"
+    assert config["resume"] is True and config["run_dir"] == str(tmp_path)
+    assert pqn.config_difference(saved, config) is None  # trains exactly the saved config
+    assert config["alg"]["num_envs"] == 16 and config["seed"] == 5
+    bad = given + ["alg.lr_start=0.002"]
+    with pytest.raises(pqn.ConfigError, match=r"alg.lr_start is 0.0001 in the run's config.yaml "
+                                              r"but 0.002 now; a resumed run trains with"):
+        pqn.resumed_config(tmp_path, compose(overrides=bad), bad)
+    with pytest.raises(pqn.ConfigError, match="holds no config.yaml"):
+        pqn.resumed_config(tmp_path / "nothing", composed, given)
+    proc = subprocess.run([sys.executable, str(ROOT / "purejaxql" / "pqn_playground.py"),
+                           f"resume={tmp_path / 'nothing'}"], capture_output=True, text=True,
+                          cwd=ROOT, timeout=300)
+    assert proc.returncode != 0 and "it holds no config.yaml" in proc.stderr, proc.stderr[-2000:]
 
 
 def test_checkpoint_restores_the_train_state(full_run):

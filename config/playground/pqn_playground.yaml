@@ -25,7 +25,8 @@ num_evals: 20               # evaluations of the deterministic policy during tra
 
 mode: train                 # train | eval | video | export | plot (the last four use an existing run_dir)
 run_dir: runs/pqn_playground/${env.name}/${now:%Y-%m-%d_%H-%M-%S}_s${seed}  # this run's directory
-resume: false               # true: continue the interrupted run in run_dir from its last checkpoint
+resume: false               # true: continue the interrupted run in run_dir from its last checkpoint;
+                            # resume=<run dir> is short for run_dir=<run dir> resume=true
 checkpoint_every: 1         # evaluation chunks between checkpoints (the last chunk always writes one)
 eval:
   episodes: 100             # mode=eval: episodes of the deterministic policy per seed
