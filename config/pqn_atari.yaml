@@ -44,7 +44,8 @@ matmul_precision: default   # 'highest' forces float32 matmuls on GPUs (slower)
 
 mode: train                 # train | eval | plot (the last two use an existing run_dir)
 run_dir: runs/pqn_atari/${env}/${now:%Y-%m-%d_%H-%M-%S}_s${seed}  # this run's directory
-resume: false               # true: continue the interrupted run in run_dir from its last checkpoint
+resume: false               # true: continue the interrupted run in run_dir from its last checkpoint;
+                            # resume=<run dir> is short for run_dir=<run dir> resume=true
                             # (the envs restart with fresh games: envpool's state cannot be saved)
 checkpoint_every: 1         # logging chunks between checkpoints (the last chunk always writes one)
 eval:

@@ -2,7 +2,7 @@
 #   python purejaxql/pqn_minatar.py env=Breakout-MinAtar [num_seeds=10] [alg.lr=1e-3]
 # `env`: Breakout-MinAtar, Asterix-MinAtar, Freeway-MinAtar or SpaceInvaders-MinAtar.
 # The resolved config is saved in the run directory (run_dir); resume, eval and plot use it:
-#   python purejaxql/pqn_minatar.py env=Breakout-MinAtar run_dir=runs/x resume=true
+#   python purejaxql/pqn_minatar.py resume=runs/x
 #   python purejaxql/pqn_minatar.py mode=eval|plot run_dir=runs/x
 env: Breakout-MinAtar
 
@@ -12,7 +12,8 @@ num_evals: 20               # greedy evaluations during training (the last is th
 
 mode: train                 # train | eval | plot (the last two use an existing run_dir)
 run_dir: runs/pqn_minatar/${env}/${now:%Y-%m-%d_%H-%M-%S}_s${seed}  # this run's directory
-resume: false               # true: continue the interrupted run in run_dir from its last checkpoint
+resume: false               # true: continue the interrupted run in run_dir from its last checkpoint;
+                            # resume=<run dir> is short for run_dir=<run dir> resume=true
 checkpoint_every: 1         # evaluation chunks between checkpoints (the last chunk always writes one)
 eval:
   episodes: 100             # mode=eval: episodes of the greedy policy per seed

@@ -35,6 +35,7 @@ on different devices instead. One device runs the same code on a one-device mesh
 import csv
 import json
 import os
+import sys
 import time
 from functools import partial
 from pathlib import Path
@@ -726,8 +727,47 @@ def prepare_resume(config: dict, run_dir: Path) -> None:
                           f"before its first checkpoint), so start it again without resume=true.")
     diff = config_difference(read_yaml(run_dir / "config.yaml"), config)
     if diff:
-        raise ConfigError(f"Cannot resume {run_dir}: {diff}, so repeat the original command "
-                          f"line with run_dir=... resume=true.")
+        raise ConfigError(f"Cannot resume {run_dir}: {diff}, so resume it with the settings "
+                          f"it was started with (resume=<run dir> reads them from config.yaml).")
+
+
+def expand_resume(argv: list[str]) -> list[str]:
+    """Command line: `resume=<run dir>` is short for `run_dir=<run dir> resume=true`."""
+    out = []
+    for arg in argv:
+        key, _, value = arg.partition("=")
+        resume_dir = key == "resume" and value.lower() not in ("", "true", "false")
+        out += [f"run_dir={value}", "resume=true"] if resume_dir else [arg]
+    return out
+
+
+def resumed_config(run_dir: Path, composed: dict, overrides: list[str]) -> dict:
+    """The config a resumed command-line run trains with: the run's own config.yaml, so the
+    original command need not be repeated, with the resume-free settings among `overrides`
+    (Hydra's command-line overrides) taken from `composed`. Any other override must agree
+    with config.yaml."""
+    saved = read_yaml(run_dir / "config.yaml")
+    if not saved:
+        raise ConfigError(f"Cannot resume {run_dir}: it holds no config.yaml, so it is not the "
+                          f"directory of a run of this script.")
+    config = json.loads(json.dumps(saved))  # a deep copy
+    for key in dict.fromkeys(o.lstrip("+~").split("=", 1)[0] for o in overrides):
+        if key.split(".")[0] == "hydra":
+            continue
+        *parents, leaf = key.split(".")
+        src, dst, old = composed, config, saved
+        for part in parents:
+            src, dst, old = src[part], dst.setdefault(part, {}), (old or {}).get(part)
+        if key in RESUME_FREE or key.split(".")[0] in RESUME_FREE:
+            dst[leaf] = src[leaf]
+        else:
+            old = (old or {}).get(leaf, "<unset>")
+            diff = config_difference({key: old}, {key: src[leaf]})
+            if diff:
+                raise ConfigError(f"Cannot resume {run_dir}: {diff}; a resumed run trains with "
+                                  f"its config.yaml, so drop that setting from the command line.")
+    config["run_dir"], config["resume"] = str(run_dir), True
+    return config
 
 
 def truncate_metrics(path: Path, update: int) -> list[dict]:
@@ -949,6 +989,8 @@ if __name__ == "__main__":
         try:
             if mode == "train":
                 config["run_dir"] = str(run_dir)
+                if config["resume"]:
+                    config = resumed_config(run_dir, config, HydraConfig.get().overrides.task)
                 validate(config)
                 run(config, run_dir)
             elif mode == "eval":
@@ -960,4 +1002,5 @@ if __name__ == "__main__":
         except ConfigError as e:
             raise SystemExit(str(e)) from None
 
+    sys.argv[1:] = expand_resume(sys.argv[1:])
     main()

@@ -114,7 +114,8 @@ def test_refusals_in_one_sentence(resumed, tmp_path):
         f"choose another run_dir.")
     assert resumed.refusals["other"] == (
         f"Cannot resume {resumed.dir}: alg.lr is 0.00025 in the run's config.yaml but 0.001 now, "
-        f"so repeat the original command line with run_dir=... resume=true.")
+        f"so resume it with the settings it was started with (resume=<run dir> reads them from "
+        f"config.yaml).")
     with pytest.raises(pqn.ConfigError, match=r"^Cannot resume .*: it holds no "
                                               r"checkpoint.safetensors .* without resume=true\.$"):
         pqn.run(config("resume=true"), tmp_path)
@@ -210,3 +211,29 @@ def test_learning_curve_png(resumed, tmp_path):
     assert (resumed.dir / ".hydra" / "plot" / "overrides.yaml").exists()  # not over training's
     with pytest.raises(pqn.ConfigError, match="holds no metrics.csv"):
         pqn.plot_run(tmp_path)
+
+
+def test_resume_run_dir_shorthand_trains_with_the_runs_own_config(tmp_path):
+    """`resume=<run dir>` needs no repeat of the original command: the settings come from
+    config.yaml, resume-free ones from the command line, any other given must agree."""
+    import yaml
+
+    assert pqn.expand_resume(["resume=runs/x"]) == ["run_dir=runs/x", "resume=true"]
+    assert pqn.expand_resume(["resume=true"]) == ["resume=true"]
+    saved = compose("pqn_atari", LANDER)
+    (tmp_path / "config.yaml").write_text(yaml.safe_dump(saved))
+    given = [f"run_dir={tmp_path}", "resume=true", "checkpoint_every=3", "wandb.mode=offline",
+             "env=LunarLander-v3"]
+    config = pqn.resumed_config(tmp_path, compose("pqn_atari", given), given)
+    assert config["checkpoint_every"] == 3 and config["wandb"]["mode"] == "offline"
+    assert config["resume"] is True and config["run_dir"] == str(tmp_path)
+    assert pqn.config_difference(saved, config) is None
+    bad = given + ["alg.lr=0.001"]
+    with pytest.raises(pqn.ConfigError, match=r"alg.lr is 0.00025 in the run's config.yaml but 0.001 now; a resumed run trains"):
+        pqn.resumed_config(tmp_path, compose("pqn_atari", bad), bad)
+    with pytest.raises(pqn.ConfigError, match="holds no config.yaml"):
+        pqn.resumed_config(tmp_path / "nothing", compose("pqn_atari", given), given)
+    proc = subprocess.run([sys.executable, str(ROOT / "purejaxql" / "pqn_atari.py"),
+                           f"resume={tmp_path / 'nothing'}"], capture_output=True, text=True,
+                          cwd=ROOT, timeout=300)
+    assert proc.returncode != 0 and "it holds no config.yaml" in proc.stderr, proc.stderr[-2000:]

@@ -96,7 +96,7 @@ def test_resumed_run_continues_the_metrics_and_equals_the_uninterrupted_run(
         pqn.run(config, tmp_path)
     other = config_of("resume=true", "alg.lr=0.002")
     with pytest.raises(pqn.ConfigError, match=r"Cannot resume .*: alg.lr is 0.0005 in the "
-                                              r"run's config.yaml but 0.002 now, so repeat"):
+                                              r"run's config.yaml but 0.002 now, so resume it with"):
         pqn.run(other, tmp_path)
 
     resumed = config_of("resume=true", "checkpoint_every=1", "eval.episodes=7")  # free to differ
@@ -184,3 +184,29 @@ def test_summary_names_the_algorithm_for_compare(full_run):
     [found] = compare.load_runs([full_run])  # a run_dir outside runs/<algorithm>/ ...
     assert (found["algorithm"], found["task"], found["domain"]) == (
         "pqn_minatar", "Breakout-MinAtar", "minatar")  # ... still groups as PQN
+
+
+def test_resume_run_dir_shorthand_trains_with_the_runs_own_config(tmp_path):
+    """`resume=<run dir>` needs no repeat of the original command: the settings come from
+    config.yaml, resume-free ones from the command line, any other given must agree."""
+    import yaml
+
+    assert pqn.expand_resume(["resume=runs/x"]) == ["run_dir=runs/x", "resume=true"]
+    assert pqn.expand_resume(["resume=true"]) == ["resume=true"]
+    saved = compose("pqn_minatar", TINY)
+    (tmp_path / "config.yaml").write_text(yaml.safe_dump(saved))
+    given = [f"run_dir={tmp_path}", "resume=true", "checkpoint_every=3", "wandb.mode=offline",
+             "seed=5"]
+    config = pqn.resumed_config(tmp_path, compose("pqn_minatar", given), given)
+    assert config["checkpoint_every"] == 3 and config["wandb"]["mode"] == "offline"
+    assert config["resume"] is True and config["run_dir"] == str(tmp_path)
+    assert pqn.config_difference(saved, config) is None
+    bad = given + ["alg.lr=0.002"]
+    with pytest.raises(pqn.ConfigError, match=r"alg.lr is 0.0005 in the run's config.yaml but 0.002 now; a resumed run trains"):
+        pqn.resumed_config(tmp_path, compose("pqn_minatar", bad), bad)
+    with pytest.raises(pqn.ConfigError, match="holds no config.yaml"):
+        pqn.resumed_config(tmp_path / "nothing", compose("pqn_minatar", given), given)
+    proc = subprocess.run([sys.executable, str(ROOT / "purejaxql" / "pqn_minatar.py"),
+                           f"resume={tmp_path / 'nothing'}"], capture_output=True, text=True,
+                          cwd=ROOT, timeout=300)
+    assert proc.returncode != 0 and "it holds no config.yaml" in proc.stderr, proc.stderr[-2000:]
