@@ -88,10 +88,12 @@ def test_human_normalised_score_arithmetic():
             (score - random) / (human - random))
         assert pqn.human_normalized(f"{game}-v5", random) == pytest.approx(0.0)
         assert pqn.human_normalized(f"{game}-v5", human) == pytest.approx(1.0)
-    for game in ("Pong", "Breakout", "SpaceInvaders", "Seaquest", "Qbert", "BeamRider", "Enduro",
-                 "MsPacman", "Asterix", "Freeway", "Boxing"):
-        assert game in pqn.ATARI_REFERENCE_SCORES
-        assert f"{game}-v5" in envpool.list_all_envs()
+    # the Atari-57 table, every game named as envpool names it, human above random
+    assert len(pqn.ATARI_REFERENCE_SCORES) == 57
+    for game, (random, human) in pqn.ATARI_REFERENCE_SCORES.items():
+        assert f"{game}-v5" in envpool.list_all_envs(), game
+        assert human > random, game
+    assert pqn.ATARI_REFERENCE_SCORES["Skiing"] == (-17098.1, -4336.9)  # negative scores
     assert np.isnan(pqn.human_normalized("LunarLander-v3", 200.0))
 
 
