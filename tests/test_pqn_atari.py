@@ -301,25 +301,50 @@ def test_lunar_lander_vector_path_two_seeds():
     assert not np.array_equal(a, b)
 
 
-@pytest.mark.parametrize("env", ["LunarLander-v3", "Pong-v5"])
-def test_same_seed_reproduces_identical_metrics(env):
-    config = atari_config("alg.total_timesteps=64" if env == "Pong-v5" else "alg.total_timesteps=512",
-                          env=env)
+def test_same_seed_reproduces_identical_metrics():
+    """On LunarLander (the loop is the same for every env; Pong's CNN runs in the test above)."""
+    config = atari_config("alg.total_timesteps=512", env="LunarLander-v3")
     _, ma = train(config)
     _, mb = train(config)
     for key in ma:
         np.testing.assert_array_equal(np.asarray(ma[key]), np.asarray(mb[key]), err_msg=key)
-    if env == "LunarLander-v3":
-        config["seed"] = 1
-        _, mc = train(config)
-        assert not np.array_equal(np.asarray(ma["loss"]), np.asarray(mc["loss"]))
+    config["seed"] = 1
+    _, mc = train(config)
+    assert not np.array_equal(np.asarray(ma["loss"]), np.asarray(mc["loss"]))
 
 
-@pytest.mark.parametrize("env", ["LunarLander-v3", pytest.param("Pong-v5", marks=pytest.mark.slow)])
-def test_callback_interface_trains_exactly_as_the_xla_one(env):
+def test_env_step_interfaces_agree_on_an_atari_game():
+    """make_env_step's two interfaces, on two pools with the same env seeds and actions, return
+    the same observations, clipped and raw rewards, life-loss terminals and game ends."""
+    config = atari_config("env_threads=1", env="Breakout-v5")
+    info = pqn.env_info(config)
+    outs = {}
+    for interface in ("xla", "callback"):
+        config["env_interface"] = interface
+        env = pqn.make_envpool(config, info)
+        handle, step = pqn.make_env_step(env, config, info)
+        env.reset()
+
+        @jax.jit
+        def roll(handle, rng):
+            def body(h, key):
+                return step(h, jax.random.randint(key, (4,), 0, info.num_actions))
+            return jax.lax.scan(body, handle, jax.random.split(rng, 400))[1]
+
+        outs[interface] = jax.tree.map(np.asarray, roll(jnp.asarray(handle), jax.random.PRNGKey(0)))
+    for a, b in zip(outs["xla"], outs["callback"]):
+        np.testing.assert_array_equal(a, b)
+    _, reward, term, trunc, raw, game_over = outs["xla"]
+    assert term.any() and not np.array_equal(term, game_over)  # lives lost before the game ends
+    assert (raw >= reward).all() and raw.max() >= 1  # raw scores, rewards clipped to 1
+
+
+def test_callback_interface_trains_exactly_as_the_xla_one():
     """env_interface=callback (envpool's Python step in an io_callback, the GPU default) must give
-    the same episodes, metrics and parameters as envpool's XLA step."""
-    steps = "alg.total_timesteps=64" if env == "Pong-v5" else "alg.total_timesteps=512"
+    the same episodes, metrics and parameters as envpool's XLA step (LunarLander's MLP here;
+    the Atari outputs of the two interfaces are compared above)."""
+    env = "LunarLander-v3"
+    steps = "alg.total_timesteps=512"
     assert pqn.env_interface(atari_config()) == "xla"  # auto, on this CPU
     ra, ma = train(atari_config(steps, "env_interface=xla", env=env))
     rb, mb = train(atari_config(steps, "env_interface=callback", env=env))
@@ -328,8 +353,7 @@ def test_callback_interface_trains_exactly_as_the_xla_one(env):
     for a, b in zip(jax.tree.leaves(ra.ts.params), jax.tree.leaves(rb.ts.params)):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
     np.testing.assert_array_equal(np.asarray(ra.obs), np.asarray(rb.obs))
-    if env == "LunarLander-v3":
-        assert np.asarray(ma["episodes"]).sum() > 0  # episodes ended, so resets were compared too
+    assert np.asarray(ma["episodes"]).sum() > 0  # episodes ended, so resets were compared too
 
 
 def test_command_line_run(tmp_path):

@@ -316,12 +316,16 @@ def test_learns_pendulum_far_better_than_random():
 
 
 def test_same_seed_reproduces_identical_metrics():
-    a, ma = pendulum_returns(["alg.total_timesteps=8192"], seed=3)
-    b, mb = pendulum_returns(["alg.total_timesteps=8192"], seed=3)
+    config = compose(overrides=PENDULUM + ["alg.total_timesteps=8192"])
+    env = GymnaxPendulum()
+    # one compiled program, run three times: reproducibility must not rest on recompiling
+    train = jax.jit(pqn.make_train(config, env=env, episode_length=env.episode_length))
+    _, ma = train(jax.random.PRNGKey(3))
+    _, mb = train(jax.random.PRNGKey(3))
     for key in ma:
         np.testing.assert_array_equal(np.asarray(ma[key]), np.asarray(mb[key]))
-    c, _ = pendulum_returns(["alg.total_timesteps=8192"], seed=4)
-    assert not np.array_equal(a, c)
+    _, mc = train(jax.random.PRNGKey(4))
+    assert not np.array_equal(np.asarray(ma["eval_return"]), np.asarray(mc["eval_return"]))
 
 
 @pytest.mark.slow
