@@ -7,6 +7,10 @@
 #   bash benchmarks/gpu_runs.sh scaling OUT_DIR          # CheetahRun on 1 vs all GPUs (data-parallel)
 #   bash benchmarks/gpu_runs.sh atari RUNS_DIR           # Atari: readable-vs-full speed pair, then ATARI_GAMES (Pong
 #                                                        # Breakout; ATARI_STEPS 1e7) side by side, in the background
+#   bash benchmarks/gpu_runs.sh smoke                    # first thing on a new stack: the scripts' short
+#                                                        # CPU tests on this machine's jax and GPU (pytest among
+#                                                        # the wheels: EXTRA_PKGS="pytest==9.2.0 pluggy==1.7.0
+#                                                        # iniconfig==2.3.1" bash ../shared/device/prepare_wheels.sh)
 # The four tasks train concurrently, one process each, sharing the GPU.
 set -uo pipefail
 cmd=$1; shift
@@ -36,6 +40,12 @@ case $cmd in
           env_threads=${ATARI_THREADS:-8} hydra.run.dir='$runs/'\$game > '$runs/'\$game.log 2>&1 &
       done; wait" > "$runs/atari.log" 2>&1 < /dev/null &
     sleep 2; echo "launched: Atari pair, then Pong and Breakout in $runs"
+    ;;
+  smoke)  # a few minutes: end-to-end runs and the GPU-specific paths of every script
+    python -m pytest -q -p no:cacheprovider -m "not all_tasks" ${SMOKE_TESTS:-tests/test_pqn_minatar.py \
+      tests/test_dqn_minatar.py tests/test_ppo_minatar.py tests/test_td3_playground.py \
+      tests/test_ppo_playground.py tests/test_pqn_atari.py tests/test_pqn_playground.py} \
+      -k "${SMOKE_K:-finite or learns or cartpole or end_to_end or interface or device_put or run_writes}" 2>&1 | tail -n 30
     ;;
   status)
     for f in "$1"/*.log; do echo "$(basename "$f"): $(grep -a "env steps\|Final\|Error\|error" "$f" | tail -n 1)"; done

@@ -345,7 +345,7 @@ def test_callback_interface_trains_exactly_as_the_xla_one():
     the Atari outputs of the two interfaces are compared above)."""
     env = "LunarLander-v3"
     steps = "alg.total_timesteps=512"
-    assert pqn.env_interface(atari_config()) == "xla"  # auto, on this CPU
+    assert pqn.env_interface(atari_config()) == ("xla" if jax.default_backend() == "cpu" else "callback")
     ra, ma = train(atari_config(steps, "env_interface=xla", env=env))
     rb, mb = train(atari_config(steps, "env_interface=callback", env=env))
     for key in ma:
