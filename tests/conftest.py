@@ -31,3 +31,22 @@ def small_config():
         return compose(overrides=SMALL + list(overrides))
 
     return make
+
+
+@pytest.fixture(scope="module")
+def compilation_cache(tmp_path_factory):
+    """For modules whose runs compile the same programs (pytestmark = usefixtures): the later
+    runs take them from a persistent cache in a temporary folder, reset afterwards."""
+    import jax
+    from jax._src import compilation_cache
+
+    keys = ("jax_compilation_cache_dir", "jax_persistent_cache_min_compile_time_secs",
+            "jax_persistent_cache_min_entry_size_bytes")
+    old = {k: getattr(jax.config, k) for k in keys}
+    for k, v in zip(keys, (str(tmp_path_factory.mktemp("jax_cache")), 0, -1)):
+        jax.config.update(k, v)
+    compilation_cache.reset_cache()
+    yield
+    for k, v in old.items():
+        jax.config.update(k, v)
+    compilation_cache.reset_cache()
