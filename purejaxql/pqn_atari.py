@@ -14,7 +14,8 @@ Q is the Nature CNN (32 8x8/4, 64 4x4/2, 64 3x3/1, dense 512) for image observat
 for vector observations, both with LayerNorm + ReLU after every hidden layer; the torso is
 picked from the observation shape.
 
-Environments run in envpool through its XLA interface, so a logging chunk of training is one
+Environments run in envpool, stepped from inside the jit (its XLA interface on CPU; on GPUs its
+Python step through an io_callback, see `env_interface`), so a logging chunk of training is one
 jitted function (lax.scan over updates, over rollout steps, epochs and minibatches); `run`
 calls it from a Python loop that checkpoints between chunks and can resume (`make_train` still
 gives every chunk in one jit). Seeds are vmapped: one pool of num_seeds * num_envs envs, seed i
@@ -36,7 +37,7 @@ owning envs [i * num_envs, (i + 1) * num_envs). Envpool's episode bookkeeping, a
     python purejaxql/pqn_atari.py env=Pong-v5
     python purejaxql/pqn_atari.py env=Breakout-v5 alg.lr=1e-4 num_seeds=3 wandb.mode=online
     python purejaxql/pqn_atari.py env=LunarLander-v3 alg.total_timesteps=2000000
-    python purejaxql/pqn_atari.py env=Pong-v5 run_dir=runs/pong resume=true
+    python purejaxql/pqn_atari.py resume=runs/pong          # continue a crashed run
     python purejaxql/pqn_atari.py mode=eval|plot run_dir=runs/pong
 
 A checkpoint holds the TrainState (parameters, optimiser state, RNG) of every seed and the
@@ -413,9 +414,9 @@ def make_trainer(config: dict, log_fn: Callable | None = None) -> Trainer:
     """Build the pieces of training (see Trainer) on one envpool of num_seeds * num_envs envs.
 
     `run` calls `start` (which resets every env on the host) and then the jitted `run_chunk`
-    from a Python loop over chunks, checkpointing between them: envpool's XLA handle is an array
-    in the Runner, threaded from one call to the next, so the first envpool step follows the
-    reset and every later one follows the step before. `train` runs every chunk inside one jit
+    from a Python loop over chunks, checkpointing between them: the env handle (envpool's XLA
+    handle, or the callbacks' step counter) is an array in the Runner, threaded from one call to
+    the next, so the first envpool step follows the reset and every later one the step before. `train` runs every chunk inside one jit
     (resetting the envs through an io_callback first), calling `log_fn(chunk, metrics)`
     on the host after each chunk, for tests and benchmarks.
     """

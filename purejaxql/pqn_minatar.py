@@ -28,7 +28,7 @@ on different devices instead. One device runs the same code on a one-device mesh
     python purejaxql/pqn_minatar.py env=Asterix-MinAtar num_seeds=10 alg.lr=1e-3
     python purejaxql/pqn_minatar.py -m env=Breakout-MinAtar,Freeway-MinAtar seed=0,1,2
     python purejaxql/pqn_minatar.py parallel.mode=seeds num_seeds=8   # seeds over all GPUs
-    python purejaxql/pqn_minatar.py env=Breakout-MinAtar run_dir=runs/x resume=true
+    python purejaxql/pqn_minatar.py resume=runs/x                     # continue a crashed run
     python purejaxql/pqn_minatar.py mode=eval|plot run_dir=runs/x
 """
 

@@ -178,7 +178,7 @@ def test_eval_mode_on_the_lander_run(resumed):
         pqn.evaluate_run(resumed.dir, 3, 1.5)
 
 
-def test_eval_plays_whole_pong_games_with_raw_scores(tmp_path):
+def test_eval_on_pong_turns_off_episodic_life_and_reward_clipping(tmp_path):
     """Episodic life and reward clipping are turned off for evaluation (a short time limit here
     keeps the games short)."""
     import yaml
