@@ -5,7 +5,7 @@
 # The resolved config is saved in the run directory.
 env: Pong-v5
 
-env_kwargs:                 # passed to envpool.make (null: envpool's default)
+env_kwargs:                 # passed to envpool.make (null: envpool's default); ale maps them
   episodic_life: true       # a life loss is a terminal for learning (scores are whole games)
   reward_clip: true         # learn from sign(reward); scores stay raw
   repeat_action_probability: 0.0  # sticky actions; 0.25 = Machado et al. (2018)
@@ -37,6 +37,9 @@ seed: 0
 num_seeds: 1                # seeds vmapped in one jit over one envpool of num_seeds * num_envs envs
 num_logs: 100               # logging points (metrics.csv rows per seed)
 env_threads: 0              # envpool worker threads (0: one per core)
+env_backend: auto           # envpool | ale (ale-py's vector env, for Atari games where envpool
+                            # cannot be installed: pip install -e '.[ale]'); auto: envpool if it
+                            # imports, else ale-py. ale always steps through the callback
 env_interface: auto         # xla: envpool's XLA step inside the jit; callback: its Python step
                             # through an io_callback; auto: xla on CPU, callback on GPUs (where
                             # envpool 1.2.5's XLA step returned garbage with jax 0.11.2)

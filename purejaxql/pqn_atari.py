@@ -15,7 +15,9 @@ for vector observations, both with LayerNorm + ReLU after every hidden layer; th
 picked from the observation shape.
 
 Environments run in envpool, stepped from inside the jit (its XLA interface on CPU; on GPUs its
-Python step through an io_callback, see `env_interface`), so a logging chunk of training is one
+Python step through an io_callback, see `env_interface`; where envpool is not installed, Atari
+games run in ale-py's vector env through the io_callback, see `env_backend` and
+ALEVectorEnv, which presents the envpool behaviour below), so a logging chunk of training is one
 jitted function (lax.scan over updates, over rollout steps, epochs and minibatches); `run`
 calls it from a Python loop that checkpoints between chunks and can resume (`make_train` still
 gives every chunk in one jit). Seeds are vmapped: one pool of num_seeds * num_envs envs, seed i
@@ -134,6 +136,9 @@ def validate(config: dict) -> None:
     for key in ("gamma", "lam", "eps_start", "eps_finish"):
         if not 0.0 <= alg[key] <= 1.0:
             raise ConfigError(f"alg.{key} must lie in [0, 1], got {alg[key]!r}.")
+    if config.get("env_backend", "auto") not in ("auto", "envpool", "ale"):
+        raise ConfigError(f"env_backend must be 'auto', 'envpool' or 'ale', "
+                          f"got {config['env_backend']!r}.")
     if config.get("env_interface", "auto") not in ("auto", "xla", "callback"):
         raise ConfigError(f"env_interface must be 'auto', 'xla' or 'callback', "
                           f"got {config['env_interface']!r}.")
@@ -142,13 +147,51 @@ def validate(config: dict) -> None:
                           f"got {config['wandb']['mode']!r}.")
 
 
+def env_backend(config: dict) -> str:
+    """'envpool', or 'ale' (ale-py's vector env, the fallback where envpool cannot be installed
+    or imported). `auto` takes envpool where it imports, else ale-py."""
+    import importlib.util
+
+    choice = config.get("env_backend", "auto")
+    if choice not in ("auto", "envpool", "ale"):
+        raise ConfigError(f"env_backend must be 'auto', 'envpool' or 'ale', got {choice!r}.")
+    for backend, module, extra in (("envpool", "envpool", "atari"), ("ale", "ale_py", "ale")):
+        found = importlib.util.find_spec(module) is not None
+        if choice == backend and not found:
+            raise ConfigError(f"env_backend={backend} needs {module}, which is not installed; "
+                              f"pip install -e '.[{extra}]' or set env_backend=auto.")
+        if choice == "auto" and found:
+            return backend
+    if choice == "auto":
+        raise ConfigError("pqn_atari.py needs envpool or ale-py and neither is installed; "
+                          "pip install -e '.[atari]' (envpool) or -e '.[ale]' (ale-py).")
+    return choice
+
+
 def atari_names() -> list[str]:
     from envpool.registration import registry
 
     return sorted(n for n, spec in registry.specs.items() if spec[0] == "envpool.atari")
 
 
-def check_env_name(name: str) -> None:
+def ale_names() -> dict[str, str]:
+    """envpool-style names (MontezumaRevenge-v5) of ale-py's ROMs -> ale-py's ids."""
+    from ale_py.roms import get_all_rom_ids
+
+    camel = lambda rom: "".join(part.capitalize() for part in rom.split("_"))  # noqa: E731
+    return {f"{camel(rom)}-v5": rom for rom in get_all_rom_ids()}
+
+
+def check_env_name(name: str, backend: str = "envpool") -> None:
+    if backend == "ale":
+        valid = sorted(ale_names())
+        if name in valid:
+            return
+        close = difflib.get_close_matches(name, valid, n=3)
+        hint = f" (did you mean {' or '.join(close)}?)" if close else ""
+        raise ConfigError(
+            f"Unknown env '{name}' for env_backend=ale{hint}; ale-py has the Atari games "
+            f"{', '.join(valid)} (vector tasks such as LunarLander-v3 need envpool).")
     import envpool
 
     valid = envpool.list_all_envs()
@@ -168,68 +211,147 @@ class EnvInfo(NamedTuple):
     obs_shape: tuple
     obs_dtype: Any
     num_actions: int
-    kwargs: dict  # what was passed to envpool.make
+    kwargs: dict  # env settings, in envpool's names (those of env_kwargs the env takes)
+    backend: str = "envpool"  # env_backend(config)
 
 
 def env_info(config: dict) -> EnvInfo:
     """Check the env can be used here and resolve its kwargs (those it does not take are dropped:
     the Atari settings of the preset mean nothing to a vector env)."""
-    import envpool
+    name, backend = config["env"], env_backend(config)
+    check_env_name(name, backend)
+    if backend == "ale" and config.get("env_interface", "auto") == "xla":
+        raise ConfigError("env_backend=ale steps through the callback interface only; "
+                          "set env_interface=auto or env_interface=callback.")
+    if backend == "ale":
+        accepted = set(ALE_KWARGS)
+    else:
+        import envpool
 
-    name = config["env"]
-    check_env_name(name)
-    accepted = set(envpool.make_spec(name).config._fields)
+        accepted = set(envpool.make_spec(name).config._fields)
     requested = {k: v for k, v in (config.get("env_kwargs") or {}).items() if v is not None}
     dropped = sorted(set(requested) - accepted)
     if dropped:
         print(f"{name} takes no {', '.join(dropped)}; ignoring these env_kwargs.")
     kwargs = {k: v for k, v in requested.items() if k in accepted}
-    spec = envpool.make_spec(name, **kwargs)
-    if not hasattr(spec.action_space, "n"):
-        raise ConfigError(f"Env '{name}' has a {type(spec.action_space).__name__} action space, "
+    if backend == "ale":
+        env = ALEVectorEnv(ale_names()[name], [0], 1, **kwargs)
+        obs_space, action_space = env.env.single_observation_space, env.env.single_action_space
+        env.close()
+    else:
+        spec = envpool.make_spec(name, **kwargs)
+        obs_space, action_space = spec.observation_space, spec.action_space
+    if not hasattr(action_space, "n"):
+        raise ConfigError(f"Env '{name}' has a {type(action_space).__name__} action space, "
                           f"but this script needs discrete actions.")
-    shape = tuple(spec.observation_space.shape)
+    shape = tuple(obs_space.shape)
     if len(shape) not in (1, 3):
         raise ConfigError(f"Env '{name}' has observations of shape {shape}, but this script takes "
                           f"images (channels, height, width) or flat vectors.")
-    return EnvInfo(shape, np.dtype(spec.observation_space.dtype), int(spec.action_space.n), kwargs)
+    return EnvInfo(shape, np.dtype(obs_space.dtype), int(action_space.n), kwargs, backend)
 
 
-def make_envpool(config: dict, info: EnvInfo):
-    """One pool for all seeds; seed i's env j gets env seed (seed + i) * num_envs + j, so seed i of
-    a multi-seed run sees the envs of a single-seed run with seed + i."""
+# env_kwargs (envpool's names) -> ale-py AtariVectorEnv's; None: handled by ALEVectorEnv
+ALE_KWARGS = dict(episodic_life=None, reward_clip=None, max_episode_steps=None,
+                  repeat_action_probability="repeat_action_probability", frame_skip="frameskip",
+                  noop_max="noop_max", stack_num="stack_num", img_height="img_height",
+                  img_width="img_width", gray_scale="grayscale", use_fire_reset="use_fire_reset",
+                  full_action_space="full_action_space")
+
+
+class ALEVectorEnv:
+    """ale-py's AtariVectorEnv behind envpool's interface: reset() -> (obs, info) and
+    step(actions) -> (obs, reward, terminated, truncated, info), info["reward"] the raw reward
+    and info["terminated"] the end of the game, and the same next-step autoreset (the step after
+    a game ends ignores its action and returns the new game's first frame with reward 0).
+
+    Two of envpool's settings are done here rather than by ALE: its reward clipping keeps no raw
+    reward, and its episodic life restarts the whole game at a life loss. So with episodic_life
+    a life loss is `terminated` (a terminal for learning) while the game goes on: the next step
+    is an ordinary transition, not a reset step, and info["restart"] says which steps are
+    followed by one (game over or time limit). max_episode_steps counts agent steps, as in
+    envpool (27000 by default, i.e. 108k frames at frame_skip 4)."""
+
+    def __init__(self, game: str, env_seed, num_threads: int, episodic_life=False,
+                 reward_clip=False, max_episode_steps=None, **kwargs):
+        from ale_py.vector_env import AtariVectorEnv
+
+        kwargs = {ALE_KWARGS[k]: v for k, v in kwargs.items()}
+        frames = (max_episode_steps or 27000) * kwargs.get("frameskip", 4)
+        self.env = AtariVectorEnv(game, len(env_seed), batch_size=len(env_seed),
+                                  num_threads=num_threads, episodic_life=False,
+                                  reward_clipping=False, max_num_frames_per_episode=frames,
+                                  autoreset_mode="NextStep", **kwargs)
+        self.env_seed = np.asarray(env_seed, np.int64)
+        self.episodic_life, self.reward_clip, self.lives = episodic_life, reward_clip, None
+
+    def reset(self):
+        # seeded the first time; later resets (a resumed run, or train called again) go on
+        # from the envs' RNGs, as envpool's do
+        obs, info = self.env.reset(seed=self.env_seed if self.lives is None else None)
+        self.lives = info["lives"]
+        return obs, info
+
+    def step(self, actions):
+        obs, raw, game_over, trunc, info = self.env.step(np.asarray(actions, np.int32))
+        raw = raw.astype(np.float32)
+        life_lost = (info["lives"] < self.lives) & ~game_over & self.episodic_life
+        self.lives = info["lives"]
+        reward = np.sign(raw) if self.reward_clip else raw
+        info = dict(info, reward=raw, terminated=game_over, restart=game_over | trunc)
+        return obs, reward, game_over | life_lost, trunc, info
+
+    def close(self):
+        self.env.close()
+
+
+def make_envs(config: dict, info: EnvInfo, env_seed: list, **overrides):
+    """len(env_seed) envs of config['env'] with info's settings (and `overrides` of them), the
+    j-th seeded with env_seed[j], on info's backend."""
+    kwargs = {**info.kwargs, **overrides}
+    if info.backend == "ale":
+        return ALEVectorEnv(ale_names()[config["env"]], env_seed, config["env_threads"], **kwargs)
     import envpool
 
-    n = config["alg"]["num_envs"]
-    env_seed = [(config["seed"] + i) * n + j for i in range(config["num_seeds"]) for j in range(n)]
     return envpool.make(config["env"], env_type="gymnasium", num_envs=len(env_seed),
                         batch_size=len(env_seed), env_seed=env_seed,
-                        num_threads=config["env_threads"], **info.kwargs)
+                        num_threads=config["env_threads"], **kwargs)
 
 
-def env_interface(config: dict) -> str:
-    """'xla' (envpool's XLA custom calls) or 'callback' (envpool's Python step in an io_callback).
-    `auto` takes xla on CPU and callback elsewhere: on an H200 (jax 0.11.2, envpool 1.2.5) the
-    XLA step ran but returned garbage (Pong scores of 0 and 9e-44), so GPUs go through the host."""
+def make_pool(config: dict, info: EnvInfo):
+    """One pool for all seeds; seed i's env j gets env seed (seed + i) * num_envs + j, so seed i of
+    a multi-seed run sees the envs of a single-seed run with seed + i."""
+    n = config["alg"]["num_envs"]
+    return make_envs(config, info, [(config["seed"] + i) * n + j
+                                    for i in range(config["num_seeds"]) for j in range(n)])
+
+
+def env_interface(config: dict, backend: str = "envpool") -> str:
+    """'xla' (envpool's XLA custom calls) or 'callback' (the envs' Python step in an
+    io_callback). `auto` takes xla for envpool on CPU and callback elsewhere: on an H200 (jax
+    0.11.2, envpool 1.2.5) the XLA step ran but returned garbage (Pong scores of 0 and 9e-44), so
+    GPUs go through the host. The ale backend always takes the callback."""
     choice = config.get("env_interface", "auto")
     if choice == "auto":
-        return "xla" if jax.default_backend() == "cpu" else "callback"
+        return "xla" if jax.default_backend() == "cpu" and backend == "envpool" else "callback"
     return choice
 
 
 def make_env_step(env, config: dict, info: EnvInfo):
     """(handle, step) with step(handle, actions) -> (handle, (obs, reward, terminated, truncated,
-    raw reward, game over)) for all num_seeds * num_envs envs, callable inside jit. `handle`
+    raw reward, game over, restart)) for all num_seeds * num_envs envs, callable inside jit;
+    restart: the env's next step is a reset step (envpool: after every done; ALEVectorEnv: only
+    after a game over or time limit, not after a life loss). `handle`
     orders the steps: envpool's XLA handle, or for the callbacks a step counter that each
     callback takes and returns (a data dependency; an ordered io_callback's effect token made
     XLA's GPU compiler fail on an H100, 'Check failed: shape.IsArray() || shape.IsTuple()')."""
     n = config["num_seeds"] * config["alg"]["num_envs"]
 
-    def unpack(reward, term, trunc, out):  # envpool's info: unclipped reward, game end (Atari)
+    def unpack(reward, term, trunc, out):  # info: unclipped reward, game end (Atari), restart
         return (reward, term.astype(bool), trunc.astype(bool), out.get("reward", reward),
-                out.get("terminated", term).astype(bool))
+                out.get("terminated", term).astype(bool), out.get("restart", term | trunc))
 
-    if env_interface(config) == "xla":
+    if env_interface(config, info.backend) == "xla":
         handle, _, _, xla_step = env.xla()
         env_ids = jnp.arange(n, dtype=jnp.int32)
 
@@ -240,7 +362,7 @@ def make_env_step(env, config: dict, info: EnvInfo):
 
     vec = lambda dtype: jax.ShapeDtypeStruct((n,), dtype)  # noqa: E731
     shapes = (jax.ShapeDtypeStruct((n,) + info.obs_shape, info.obs_dtype), vec(jnp.float32),
-              vec(jnp.bool_), vec(jnp.bool_), vec(jnp.float32), vec(jnp.bool_))
+              vec(jnp.bool_), vec(jnp.bool_), vec(jnp.float32), vec(jnp.bool_), vec(jnp.bool_))
 
     def host_step(handle, actions):
         obs, reward, term, trunc, out = env.step(np.asarray(actions))
@@ -362,7 +484,7 @@ class Runner(NamedTuple):
     obs: jax.Array  # [seeds, envs, ...] observation to act on next
     score: jax.Array  # raw score of each env's current game
     clipped_score: jax.Array  # the same with clipped rewards
-    prev_done: jax.Array  # the last step ended an episode: the next step is a reset step
+    prev_restart: jax.Array  # the last step ended an episode: the next step is a reset step
     update: jax.Array
 
 
@@ -372,7 +494,7 @@ class Transition(NamedTuple):
     reward: jax.Array  # what learning sees (clipped for Atari)
     terminated: jax.Array  # no bootstrap (a life loss with episodic life, or game over)
     done: jax.Array  # terminated | truncated: the Q(lambda) trace is cut
-    valid: jax.Array  # False at envpool's reset steps (the step after done)
+    valid: jax.Array  # False at reset steps (envpool: the step after done)
     q: jax.Array  # Q(obs, .) used to act; Q(s'_{t-1}, .) for the previous step's target
     game_over: jax.Array  # the game (score episode) ended
     game_score: jax.Array  # raw score of the game that ended (0 elsewhere)
@@ -425,7 +547,7 @@ def make_trainer(config: dict, log_fn: Callable | None = None) -> Trainer:
     info = env_info(config)
     sizes = schedule_sizes(config)
     num_seeds, num_envs, num_steps = config["num_seeds"], alg["num_envs"], alg["num_steps"]
-    env = make_envpool(config, info)
+    env = make_pool(config, info)
     handle, env_step_fn = make_env_step(env, config, info)
 
     network = QNetwork(info.num_actions, image=len(info.obs_shape) == 3,
@@ -494,21 +616,22 @@ def make_trainer(config: dict, log_fn: Callable | None = None) -> Trainer:
 
         # 1. Rollout: num_steps steps of every env, all seeds in one envpool call per step.
         def env_step(carry, key):  # key [S, 2]
-            handle, obs, score, clipped, prev_done = carry
+            handle, obs, score, clipped, prev_restart = carry
             q = q_all(ts.params, obs)
             action = jax.vmap(eps_greedy, in_axes=(0, 0, None))(key, q, eps).astype(jnp.int32)
             handle, out = env_step_fn(handle, action.reshape(-1))
-            next_obs, reward, term, trunc, raw, game_end = map(per_seed, out)  # raw: unclipped
+            next_obs, reward, term, trunc, raw, game_end, restart = map(per_seed, out)
             game_over = game_end | trunc
             score, clipped, done = score + raw, clipped + reward, term | trunc
-            tr = Transition(obs, action, reward, term, done, ~prev_done, q, game_over,
+            tr = Transition(obs, action, reward, term, done, ~prev_restart, q, game_over,
                             jnp.where(game_over, score, 0.0), jnp.where(game_over, clipped, 0.0))
             carry = (handle, next_obs, jnp.where(game_over, 0.0, score),
-                     jnp.where(game_over, 0.0, clipped), done)
+                     jnp.where(game_over, 0.0, clipped), restart)
             return carry, tr
 
-        carry = (runner.handle, runner.obs, runner.score, runner.clipped_score, runner.prev_done)
-        (handle, obs, score, clipped, prev_done), traj = jax.lax.scan(env_step, carry, step_keys)
+        carry = (runner.handle, runner.obs, runner.score, runner.clipped_score,
+                 runner.prev_restart)
+        (handle, obs, score, clipped, prev_restart), traj = jax.lax.scan(env_step, carry, step_keys)
 
         # 2. Targets and updates per seed; max_a Q(s'_{T-1}, a) needs one more forward pass.
         last_q = q_all(ts.params, obs)
@@ -516,7 +639,7 @@ def make_trainer(config: dict, log_fn: Callable | None = None) -> Trainer:
         ts, m = jax.vmap(learn)(ts, traj_s, last_q, keys[:, 2])
         m.update(games=traj.game_over.sum((0, 2)), score_sum=traj.game_score.sum((0, 2)),
                  clipped_sum=traj.game_clipped.sum((0, 2)), epsilon=jnp.full(num_seeds, eps))
-        return Runner(ts, handle, obs, score, clipped, prev_done, runner.update + 1), m
+        return Runner(ts, handle, obs, score, clipped, prev_restart, runner.update + 1), m
 
     def finite(tree):
         return jnp.all(jnp.asarray([jnp.isfinite(x).all() for x in jax.tree.leaves(tree)]))
@@ -590,7 +713,7 @@ FINITE_CHECKS = [("finite_loss", "loss"), ("finite_params", "Q-network parameter
 CHECKPOINT = "checkpoint.safetensors"
 # Settings that may change when a run is resumed: they do not affect what is trained.
 RESUME_FREE = ("mode", "run_dir", "resume", "checkpoint_every", "eval", "wandb", "env_threads",
-               "env_interface")
+               "env_interface", "env_backend")
 
 
 def count(n: float) -> str:
@@ -910,7 +1033,8 @@ def run(config: dict, run_dir: Path) -> dict:
         final_human_normalized=nan_to_none([human_normalized(config["env"], f) for f in finals]),
         env_steps=env_steps, train_seconds=wall,
         compile_seconds=logger.t0 + elapsed - t,
-        steps_per_second=env_steps * config["num_seeds"] / wall, envpool_interface=env_interface(config),
+        steps_per_second=env_steps * config["num_seeds"] / wall, env_backend=trainer.info.backend,
+        env_interface=env_interface(config, trainer.info.backend),
         resumed_at_chunk=start if resume else None,
         device=str(jax.devices()[0].device_kind), backend=jax.default_backend())
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=2))
@@ -964,27 +1088,23 @@ def evaluate_run(run_dir: Path, episodes: int, eps: float = 0.0) -> dict:
     on `episodes` fresh envs per seed of the run, one game each, with episodic life and reward
     clipping off (the training's other env settings kept; env seeds seed * episodes + j): mean ±
     std per seed, the human-normalised score, written to eval.json."""
-    import envpool
-
     if not (isinstance(episodes, int) and episodes > 0):
         raise ConfigError(f"eval.episodes must be a positive integer, got {episodes!r}.")
     if not (isinstance(eps, (int, float)) and 0.0 <= eps <= 1.0):
         raise ConfigError(f"eval.epsilon must lie in [0, 1], got {eps!r}.")
     config, info, network, params = load_run(run_dir)
-    kwargs = dict(info.kwargs)
-    accepted = set(envpool.make_spec(config["env"]).config._fields)
-    kwargs.update({k: False for k in ("episodic_life", "reward_clip") if k in accepted})
+    # (where the env takes these settings; envpool's and ALEVectorEnv's defaults are off)
+    whole_games = {k: False for k in ("episodic_life", "reward_clip") if k in info.kwargs}
+    kwargs = {**info.kwargs, **whole_games}
     act = jax.jit(lambda p, obs, key: eps_greedy(key, network.apply(p, obs), eps))
     per_seed = []
     for seed, update, q_params in params:
         env_seed = [seed * episodes + j for j in range(episodes)]
-        env = envpool.make(config["env"], env_type="gymnasium", num_envs=episodes,
-                           batch_size=episodes, env_seed=env_seed,
-                           num_threads=config["env_threads"], **kwargs)
+        env = make_envs(config, info, env_seed, **whole_games)
         obs, _ = env.reset()
         key = jax.random.PRNGKey(seed)
         score, finished = np.zeros(episodes), np.zeros(episodes, bool)
-        while not finished.all():  # envpool's time limit (27000 agent steps for Atari) ends it
+        while not finished.all():  # the time limit (27000 agent steps for Atari) ends it
             key, k_act = jax.random.split(key)
             action = np.asarray(act(q_params, obs, k_act))
             obs, reward, term, trunc, _ = env.step(action)
@@ -1072,7 +1192,7 @@ if __name__ == "__main__":
                 if config["resume"]:
                     config = resumed_config(run_dir, config, HydraConfig.get().overrides.task)
                 validate(config)
-                check_env_name(config["env"])
+                check_env_name(config["env"], env_backend(config))
                 run(config, run_dir)
             elif mode == "eval":
                 evaluate_run(run_dir, config["eval"]["episodes"], config["eval"]["epsilon"])

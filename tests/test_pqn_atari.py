@@ -321,7 +321,7 @@ def test_env_step_interfaces_agree_on_an_atari_game():
     outs = {}
     for interface in ("xla", "callback"):
         config["env_interface"] = interface
-        env = pqn.make_envpool(config, info)
+        env = pqn.make_pool(config, info)
         handle, step = pqn.make_env_step(env, config, info)
         env.reset()
 
@@ -334,8 +334,9 @@ def test_env_step_interfaces_agree_on_an_atari_game():
         outs[interface] = jax.tree.map(np.asarray, roll(jnp.asarray(handle), jax.random.PRNGKey(0)))
     for a, b in zip(outs["xla"], outs["callback"]):
         np.testing.assert_array_equal(a, b)
-    _, reward, term, trunc, raw, game_over = outs["xla"]
+    _, reward, term, trunc, raw, game_over, restart = outs["xla"]
     assert term.any() and not np.array_equal(term, game_over)  # lives lost before the game ends
+    np.testing.assert_array_equal(restart, term | trunc)  # envpool: a reset step after every done
     assert (raw >= reward).all() and raw.max() >= 1  # raw scores, rewards clipped to 1
 
 
@@ -372,7 +373,7 @@ def test_command_line_run(tmp_path):
     assert len(rows) == 1 + 2 and rows[1].startswith("0,4,128,")
     summary = json.loads((out / "summary.json").read_text())
     assert summary["env"] == "LunarLander-v3" and summary["env_steps"] == 256
-    assert summary["envpool_interface"] == "xla"
+    assert summary["env_interface"] == "xla"
     from safetensors.numpy import load_file
 
     tensors = load_file(str(out / "params_seed0.safetensors"))
