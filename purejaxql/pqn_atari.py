@@ -185,26 +185,22 @@ def ale_names() -> dict[str, str]:
 def check_env_name(name: str, backend: str = "envpool") -> None:
     if backend == "ale":
         valid = sorted(ale_names())
-        if name in valid:
-            return
-        close = difflib.get_close_matches(name, valid, n=3)
-        hint = f" (did you mean {' or '.join(close)}?)" if close else ""
-        raise ConfigError(
-            f"Unknown env '{name}' for env_backend=ale{hint}; ale-py has the Atari games "
-            f"{', '.join(valid)} (vector tasks such as LunarLander-v3 need envpool).")
-    import envpool
+        listing = (f"ale-py has the Atari games {', '.join(valid)} (vector tasks such as "
+                   f"LunarLander-v3 need envpool)")
+    else:
+        import envpool
 
-    valid = envpool.list_all_envs()
+        valid = envpool.list_all_envs()
+        listing = (f"valid Atari names are: {', '.join(atari_names())}; envpool.list_all_envs() "
+                   f"lists all {len(valid)} envpool names, of which those with discrete actions "
+                   f"and image or vector observations (such as LunarLander-v3 and CartPole-v1) "
+                   f"work here too")
     if name in valid:
         return
     close = difflib.get_close_matches(name, valid, n=3)
     hint = f" (did you mean {' or '.join(close)}?)" if close else ""
-    raise ConfigError(
-        f"Unknown env '{name}'{hint}; valid Atari names are: {', '.join(atari_names())}; "
-        f"envpool.list_all_envs() lists all {len(valid)} envpool names, of which those with "
-        f"discrete actions and image or vector observations (such as LunarLander-v3 and "
-        f"CartPole-v1) work here too."
-    )
+    where = " for env_backend=ale" if backend == "ale" else ""
+    raise ConfigError(f"Unknown env '{name}'{where}{hint}; {listing}.")
 
 
 class EnvInfo(NamedTuple):
