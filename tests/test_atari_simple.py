@@ -83,3 +83,9 @@ def test_atari_simple_few_updates_give_finite_metrics(env, steps):
         assert p["MLP_0"]["Dense_0"]["kernel"].shape == (8, 32)
         assert sum(r["games"] for r in history) > 0  # random-ish landers crash within 1024 steps
         assert all(np.isfinite(r["score"]) for r in history if r["games"])
+
+
+def test_atari_simple_refuses_the_ale_backend_in_one_sentence():
+    config = compose("pqn_atari", ["env_backend=ale"])
+    with pytest.raises(SystemExit, match="steps envpool only; env_backend=ale"):
+        simple.make_env(config)

@@ -105,6 +105,9 @@ def td_loss(network, params, obs, action, target, valid):
 def make_env(config):
     """The envpool, given only the env_kwargs it takes (Atari settings mean nothing to a vector
     env); env j gets env seed seed * num_envs + j, as seed `seed` of pqn_atari.py."""
+    if config.get("env_backend", "auto") == "ale":
+        raise SystemExit("This readable script steps envpool only; env_backend=ale (ale-py's "
+                         "vector env) is purejaxql/pqn_atari.py's.")
     import envpool
 
     name, n = config["env"], config["alg"]["num_envs"]
