@@ -338,6 +338,13 @@ def critic_input(obs: dict) -> jax.Array:
     return obs.get("critic", obs["actor"])
 
 
+def randomizer_key(seed: int) -> jax.Array:
+    """The domain randomiser's key: its own stream, apart from the training keys that
+    PRNGKey(seed) is split into (split(k, n)[i] does not depend on n, so splitting PRNGKey(seed)
+    for both would give env i's randomised model the key of seed i's network)."""
+    return jax.random.fold_in(jax.random.PRNGKey(seed), 0x5EED)
+
+
 class VecEnv:
     """Batched reset/step over `num_envs` copies of a Playground-style env (reset(rng) and
     step(state, action), states with .obs/.reward/.done/.data). Resets go to a cached start
@@ -572,7 +579,7 @@ def make_trainer(config: dict, env=None, episode_length=None, log_fn: Callable |
     eval_split = EnvSplit(alg["num_eval_envs"] // n_split, n_split)
     local_batch = sizes["batch"] // n_split
     train_env = VecEnv(env, num_envs, episode_length, *obs_keys, randomizer=randomizer,
-                       rng=jax.random.PRNGKey(config["seed"]), full_reset=env_cfg["full_reset"],
+                       rng=randomizer_key(config["seed"]), full_reset=env_cfg["full_reset"],
                        split=split)
 
     def across_devices(x, op=jax.lax.pmean):  # data-parallel: combine the devices' envs

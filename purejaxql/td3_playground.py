@@ -322,6 +322,13 @@ def critic_input(obs: dict) -> jax.Array:
     return obs.get("critic", obs["actor"])
 
 
+def randomizer_key(seed: int) -> jax.Array:
+    """The domain randomiser's key: its own stream, apart from the training keys that
+    PRNGKey(seed) is split into (split(k, n)[i] does not depend on n, so splitting PRNGKey(seed)
+    for both would give env i's randomised model the key of seed i's network)."""
+    return jax.random.fold_in(jax.random.PRNGKey(seed), 0x5EED)
+
+
 class VecEnv:
     """Batched reset/step over `num_envs` copies of a Playground-style env (reset(rng) and
     step(state, action), states with .obs/.reward/.done/.data). Resets go to a cached start
@@ -530,7 +537,7 @@ def make_train(config: dict, env=None, episode_length=None, log_fn: Callable | N
     action_scale = (high - low) / 2.0
     action_dim = env.action_size
     train_env = VecEnv(env, num_envs, episode_length, *obs_keys, randomizer=randomizer,
-                       rng=jax.random.PRNGKey(config["seed"]), full_reset=env_cfg["full_reset"])
+                       rng=randomizer_key(config["seed"]), full_reset=env_cfg["full_reset"])
     eval_env = VecEnv(env, alg["num_eval_envs"], episode_length, *obs_keys)
     buffer = make_buffer(num_envs, alg["buffer_size"], alg["batch_size"], alg["n_steps"])
 

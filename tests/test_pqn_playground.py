@@ -168,6 +168,14 @@ def test_dict_observations_feed_actor_state_and_critic_privileged_state(small_co
     assert np.all(np.isfinite(np.asarray(metrics["critic_loss"])))
 
 
+def test_randomised_models_do_not_reuse_the_training_keys():
+    """Env i's randomisation key must not be seed i's training key (both once came from
+    splitting PRNGKey(seed), and split(k, n)[i] does not depend on n)."""
+    model_keys = np.asarray(jax.random.key_data(jax.random.split(pqn.randomizer_key(0), 8)))
+    seed_keys = np.asarray(jax.random.key_data(jax.random.split(jax.random.PRNGKey(0), 8)))
+    assert not {tuple(k) for k in model_keys} & {tuple(k) for k in seed_keys}
+
+
 def test_domain_randomisation_path_gives_each_env_its_own_model(small_config):
     """Playground's DR wrapper, fed a toy randomiser (pole mass) on a DM Control task."""
     from mujoco_playground import registry
