@@ -52,7 +52,7 @@ resume: false               # true: continue the interrupted run in run_dir from
                             # (the envs restart with fresh games: envpool's state cannot be saved)
 checkpoint_every: 1         # logging chunks between checkpoints (the last chunk always writes one)
 eval:
-  episodes: 30              # mode=eval: whole games (no episodic life, raw rewards) per seed
+  episodes: 30              # mode=eval: whole games (every life, raw rewards) per seed
   epsilon: 0.0              # mode=eval: 0 is the greedy policy (0.001: epsilon-greedy at that rate)
 
 wandb:

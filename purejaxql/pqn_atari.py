@@ -150,15 +150,19 @@ def validate(config: dict) -> None:
 def env_backend(config: dict) -> str:
     """'envpool', or 'ale' (ale-py's vector env, the fallback where envpool cannot be installed
     or imported). `auto` takes envpool where it imports, else ale-py."""
-    import importlib.util
+    import importlib
 
     choice = config.get("env_backend", "auto")
     if choice not in ("auto", "envpool", "ale"):
         raise ConfigError(f"env_backend must be 'auto', 'envpool' or 'ale', got {choice!r}.")
     for backend, module, extra in (("envpool", "envpool", "atari"), ("ale", "ale_py", "ale")):
-        found = importlib.util.find_spec(module) is not None
+        try:
+            importlib.import_module(module)
+            found = True
+        except Exception:  # not installed, or installed but broken (e.g. an FFI version error)
+            found = False
         if choice == backend and not found:
-            raise ConfigError(f"env_backend={backend} needs {module}, which is not installed; "
+            raise ConfigError(f"env_backend={backend} needs {module}, which does not import; "
                               f"pip install -e '.[{extra}]' or set env_backend=auto.")
         if choice == "auto" and found:
             return backend
@@ -256,20 +260,22 @@ ALE_KWARGS = dict(episodic_life=None, reward_clip=None, max_episode_steps=None,
 
 
 class ALEVectorEnv:
-    """ale-py's AtariVectorEnv behind envpool's interface: reset() -> (obs, info) and
+    """ale-py's AtariVectorEnv with envpool's behaviour: reset() -> (obs, info) and
     step(actions) -> (obs, reward, terminated, truncated, info), info["reward"] the raw reward
-    and info["terminated"] the end of the game, and the same next-step autoreset (the step after
-    a game ends ignores its action and returns the new game's first frame with reward 0).
+    and info["terminated"] the end of the game; the step after every done is a reset step that
+    ignores its action and returns reward 0 (ALE's next-step autoreset after a game ends).
 
-    Two of envpool's settings are done here rather than by ALE: its reward clipping keeps no raw
-    reward, and its episodic life restarts the whole game at a life loss. So with episodic_life
-    a life loss is `terminated` (a terminal for learning) while the game goes on: the next step
-    is an ordinary transition, not a reset step, and info["restart"] says which steps are
-    followed by one (game over or time limit). max_episode_steps counts agent steps, as in
-    envpool (27000 by default, i.e. 108k frames at frame_skip 4)."""
+    Envpool's episodic life and reward clipping are done here, as ALE's clipping keeps no raw
+    reward and its episodic life restarts the whole game at a life loss. A life loss is
+    `terminated` while the game goes on, and the next step is envpool's soft reset: the game
+    continues with FIRE (with use_fire_reset, in games that have it; else NOOP) in place of the
+    agent's action and reward 0. (Envpool also plays a few random no-ops there; this does not.)
+    max_episode_steps counts agent steps, as in envpool (27000 by default, i.e. 108k frames
+    at frame_skip 4)."""
 
     def __init__(self, game: str, env_seed, num_threads: int, episodic_life=False,
                  reward_clip=False, max_episode_steps=None, **kwargs):
+        import ale_py
         from ale_py.vector_env import AtariVectorEnv
 
         kwargs = {ALE_KWARGS[k]: v for k, v in kwargs.items()}
@@ -278,24 +284,29 @@ class ALEVectorEnv:
                                   num_threads=num_threads, episodic_life=False,
                                   reward_clipping=False, max_num_frames_per_episode=frames,
                                   autoreset_mode="NextStep", **kwargs)
+        actions = list(self.env.ale.get_action_set())
+        fire = kwargs.get("use_fire_reset", True) and ale_py.Action.FIRE in actions
+        self.soft_reset_action = actions.index(ale_py.Action.FIRE) if fire else 0
         self.env_seed = np.asarray(env_seed, np.int64)
         self.episodic_life, self.reward_clip, self.lives = episodic_life, reward_clip, None
+        self.soft_reset = np.zeros(len(env_seed), bool)  # the last step lost a life
 
     def reset(self):
         # seeded the first time; later resets (a resumed run, or train called again) go on
         # from the envs' RNGs, as envpool's do
         obs, info = self.env.reset(seed=self.env_seed if self.lives is None else None)
-        self.lives = info["lives"]
+        self.lives, self.soft_reset[:] = info["lives"], False
         return obs, info
 
     def step(self, actions):
-        obs, raw, game_over, trunc, info = self.env.step(np.asarray(actions, np.int32))
-        raw = raw.astype(np.float32)
+        actions = np.where(self.soft_reset, self.soft_reset_action, actions).astype(np.int32)
+        obs, raw, game_over, trunc, info = self.env.step(actions)
+        raw = np.where(self.soft_reset, 0.0, raw).astype(np.float32)
         life_lost = (info["lives"] < self.lives) & ~game_over & self.episodic_life
-        self.lives = info["lives"]
+        self.soft_reset, self.lives = life_lost & ~trunc, info["lives"]  # (a truncation resets)
         reward = np.sign(raw) if self.reward_clip else raw
-        info = dict(info, reward=raw, terminated=game_over, restart=game_over | trunc)
-        return obs, reward, game_over | life_lost, trunc, info
+        return obs, reward, game_over | life_lost, trunc, dict(
+            info, reward=raw, terminated=game_over)
 
     def close(self):
         self.env.close()
@@ -335,17 +346,15 @@ def env_interface(config: dict, backend: str = "envpool") -> str:
 
 def make_env_step(env, config: dict, info: EnvInfo):
     """(handle, step) with step(handle, actions) -> (handle, (obs, reward, terminated, truncated,
-    raw reward, game over, restart)) for all num_seeds * num_envs envs, callable inside jit;
-    restart: the env's next step is a reset step (envpool: after every done; ALEVectorEnv: only
-    after a game over or time limit, not after a life loss). `handle`
+    raw reward, game over)) for all num_seeds * num_envs envs, callable inside jit. `handle`
     orders the steps: envpool's XLA handle, or for the callbacks a step counter that each
     callback takes and returns (a data dependency; an ordered io_callback's effect token made
     XLA's GPU compiler fail on an H100, 'Check failed: shape.IsArray() || shape.IsTuple()')."""
     n = config["num_seeds"] * config["alg"]["num_envs"]
 
-    def unpack(reward, term, trunc, out):  # info: unclipped reward, game end (Atari), restart
+    def unpack(reward, term, trunc, out):  # info: unclipped reward, game end (Atari)
         return (reward, term.astype(bool), trunc.astype(bool), out.get("reward", reward),
-                out.get("terminated", term).astype(bool), out.get("restart", term | trunc))
+                out.get("terminated", term).astype(bool))
 
     if env_interface(config, info.backend) == "xla":
         handle, _, _, xla_step = env.xla()
@@ -358,7 +367,7 @@ def make_env_step(env, config: dict, info: EnvInfo):
 
     vec = lambda dtype: jax.ShapeDtypeStruct((n,), dtype)  # noqa: E731
     shapes = (jax.ShapeDtypeStruct((n,) + info.obs_shape, info.obs_dtype), vec(jnp.float32),
-              vec(jnp.bool_), vec(jnp.bool_), vec(jnp.float32), vec(jnp.bool_), vec(jnp.bool_))
+              vec(jnp.bool_), vec(jnp.bool_), vec(jnp.float32), vec(jnp.bool_))
 
     def host_step(handle, actions):
         obs, reward, term, trunc, out = env.step(np.asarray(actions))
@@ -480,7 +489,7 @@ class Runner(NamedTuple):
     obs: jax.Array  # [seeds, envs, ...] observation to act on next
     score: jax.Array  # raw score of each env's current game
     clipped_score: jax.Array  # the same with clipped rewards
-    prev_restart: jax.Array  # the last step ended an episode: the next step is a reset step
+    prev_done: jax.Array  # the last step ended an episode: the next step is a reset step
     update: jax.Array
 
 
@@ -490,7 +499,7 @@ class Transition(NamedTuple):
     reward: jax.Array  # what learning sees (clipped for Atari)
     terminated: jax.Array  # no bootstrap (a life loss with episodic life, or game over)
     done: jax.Array  # terminated | truncated: the Q(lambda) trace is cut
-    valid: jax.Array  # False at reset steps (envpool: the step after done)
+    valid: jax.Array  # False at reset steps (the step after done)
     q: jax.Array  # Q(obs, .) used to act; Q(s'_{t-1}, .) for the previous step's target
     game_over: jax.Array  # the game (score episode) ended
     game_score: jax.Array  # raw score of the game that ended (0 elsewhere)
@@ -612,22 +621,21 @@ def make_trainer(config: dict, log_fn: Callable | None = None) -> Trainer:
 
         # 1. Rollout: num_steps steps of every env, all seeds in one envpool call per step.
         def env_step(carry, key):  # key [S, 2]
-            handle, obs, score, clipped, prev_restart = carry
+            handle, obs, score, clipped, prev_done = carry
             q = q_all(ts.params, obs)
             action = jax.vmap(eps_greedy, in_axes=(0, 0, None))(key, q, eps).astype(jnp.int32)
             handle, out = env_step_fn(handle, action.reshape(-1))
-            next_obs, reward, term, trunc, raw, game_end, restart = map(per_seed, out)
+            next_obs, reward, term, trunc, raw, game_end = map(per_seed, out)  # raw: unclipped
             game_over = game_end | trunc
             score, clipped, done = score + raw, clipped + reward, term | trunc
-            tr = Transition(obs, action, reward, term, done, ~prev_restart, q, game_over,
+            tr = Transition(obs, action, reward, term, done, ~prev_done, q, game_over,
                             jnp.where(game_over, score, 0.0), jnp.where(game_over, clipped, 0.0))
             carry = (handle, next_obs, jnp.where(game_over, 0.0, score),
-                     jnp.where(game_over, 0.0, clipped), restart)
+                     jnp.where(game_over, 0.0, clipped), done)
             return carry, tr
 
-        carry = (runner.handle, runner.obs, runner.score, runner.clipped_score,
-                 runner.prev_restart)
-        (handle, obs, score, clipped, prev_restart), traj = jax.lax.scan(env_step, carry, step_keys)
+        carry = (runner.handle, runner.obs, runner.score, runner.clipped_score, runner.prev_done)
+        (handle, obs, score, clipped, prev_done), traj = jax.lax.scan(env_step, carry, step_keys)
 
         # 2. Targets and updates per seed; max_a Q(s'_{T-1}, a) needs one more forward pass.
         last_q = q_all(ts.params, obs)
@@ -635,7 +643,7 @@ def make_trainer(config: dict, log_fn: Callable | None = None) -> Trainer:
         ts, m = jax.vmap(learn)(ts, traj_s, last_q, keys[:, 2])
         m.update(games=traj.game_over.sum((0, 2)), score_sum=traj.game_score.sum((0, 2)),
                  clipped_sum=traj.game_clipped.sum((0, 2)), epsilon=jnp.full(num_seeds, eps))
-        return Runner(ts, handle, obs, score, clipped, prev_restart, runner.update + 1), m
+        return Runner(ts, handle, obs, score, clipped, prev_done, runner.update + 1), m
 
     def finite(tree):
         return jnp.all(jnp.asarray([jnp.isfinite(x).all() for x in jax.tree.leaves(tree)]))
@@ -956,6 +964,7 @@ def run(config: dict, run_dir: Path) -> dict:
 
     run_dir = Path(run_dir)
     validate(config)
+    config = {**config, "env_backend": env_backend(config)}  # config.yaml says which one ran
     resume = bool(config.get("resume"))
     if resume:
         prepare_resume(config, run_dir)
@@ -1079,43 +1088,50 @@ def load_run(run_dir: Path):
     return config, info, network, params
 
 
+EVAL_SEEDS = 1_000_000  # evaluation env seeds start here (training's are below it)
+
+
 def evaluate_run(run_dir: Path, episodes: int, eps: float = 0.0) -> dict:
     """Whole-game raw scores of the greedy policy (`eps` > 0: epsilon-greedy with that epsilon)
-    on `episodes` fresh envs per seed of the run, one game each, with episodic life and reward
-    clipping off (the training's other env settings kept; env seeds seed * episodes + j): mean ±
-    std per seed, the human-normalised score, written to eval.json."""
+    on `episodes` fresh envs per seed of the run, one game each, in the training's env settings
+    (env seeds EVAL_SEEDS + seed * episodes + j, apart from the training's): as in the training
+    log, a game is scored with the raw rewards (info["reward"]) until it is over
+    (info["terminated"]) or its time limit, so with episodic life it spans every life. (Turning
+    episodic life off would also drop envpool's FIRE after a life loss, which a policy trained
+    with it never learnt to press: in Breakout it would stall until the time limit.) Mean ± std
+    per seed and the human-normalised score, written to eval.json."""
     if not (isinstance(episodes, int) and episodes > 0):
         raise ConfigError(f"eval.episodes must be a positive integer, got {episodes!r}.")
     if not (isinstance(eps, (int, float)) and 0.0 <= eps <= 1.0):
         raise ConfigError(f"eval.epsilon must lie in [0, 1], got {eps!r}.")
     config, info, network, params = load_run(run_dir)
-    # (where the env takes these settings; envpool's and ALEVectorEnv's defaults are off)
-    whole_games = {k: False for k in ("episodic_life", "reward_clip") if k in info.kwargs}
-    kwargs = {**info.kwargs, **whole_games}
     act = jax.jit(lambda p, obs, key: eps_greedy(key, network.apply(p, obs), eps))
     per_seed = []
     for seed, update, q_params in params:
-        env_seed = [seed * episodes + j for j in range(episodes)]
-        env = make_envs(config, info, env_seed, **whole_games)
+        env = make_envs(config, info, [EVAL_SEEDS + seed * episodes + j for j in range(episodes)])
         obs, _ = env.reset()
         key = jax.random.PRNGKey(seed)
-        score, finished = np.zeros(episodes), np.zeros(episodes, bool)
+        score, steps = np.zeros(episodes), np.zeros(episodes, int)
+        finished = np.zeros(episodes, bool)
         while not finished.all():  # the time limit (27000 agent steps for Atari) ends it
             key, k_act = jax.random.split(key)
             action = np.asarray(act(q_params, obs, k_act))
-            obs, reward, term, trunc, _ = env.step(action)
-            score += np.where(finished, 0.0, reward)  # later games of a finished env are ignored
-            finished |= term | trunc
+            obs, reward, term, trunc, out = env.step(action)
+            # later games of a finished env are ignored
+            score += np.where(finished, 0.0, out.get("reward", reward))
+            steps += ~finished
+            finished |= out.get("terminated", term).astype(bool) | trunc
         env.close()
         hns = human_normalized(config["env"], float(score.mean()))
         per_seed.append(dict(seed=seed, update=update, mean=float(score.mean()),
                              std=float(score.std()), human_normalized=nan_to_none([hns])[0],
-                             returns=score.tolist()))
+                             returns=score.tolist(), steps=steps.tolist()))
         print(f"[{config['env']}] seed {seed}: score {score.mean():.1f} ± {score.std():.1f} over "
               f"{episodes} games" + ("" if math.isnan(hns) else f" (human-normalised {hns:.2f})"))
     means = np.array([r["mean"] for r in per_seed])
     hns = human_normalized(config["env"], float(means.mean()))
-    result = dict(env=config["env"], episodes=episodes, epsilon=eps, env_kwargs=kwargs,
+    result = dict(env=config["env"], episodes=episodes, epsilon=eps, env_kwargs=info.kwargs,
+                  env_backend=info.backend,
                   mean=float(means.mean()), std_over_seeds=float(means.std()),
                   human_normalized=nan_to_none([hns])[0], seeds=per_seed)
     (Path(run_dir) / "eval.json").write_text(json.dumps(result, indent=2))

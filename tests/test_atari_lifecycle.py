@@ -178,27 +178,46 @@ def test_eval_mode_on_the_lander_run(resumed):
         pqn.evaluate_run(resumed.dir, 3, 1.5)
 
 
-def test_eval_on_pong_turns_off_episodic_life_and_reward_clipping(tmp_path):
-    """Episodic life and reward clipping are turned off for evaluation (a short time limit here
-    keeps the games short)."""
+def fake_run(run_dir, *overrides, greedy_action=None):
+    """A run directory with config.yaml and untrained parameters (`greedy_action`: the Q-head
+    set so that the greedy policy always takes that action)."""
     import yaml
 
-    cfg = compose("pqn_atari", ["env=Pong-v5", "seed=2", "env_kwargs.max_episode_steps=40"])
-    (tmp_path / "config.yaml").write_text(yaml.safe_dump(cfg))
+    cfg = compose("pqn_atari", list(overrides))
+    (run_dir / "config.yaml").write_text(yaml.safe_dump(cfg))
     info = pqn.env_info(cfg)
     network = pqn.QNetwork(info.num_actions, image=True)
-    obs = np.zeros((1,) + info.obs_shape, np.uint8)
-    params = jax.jit(network.init)(jax.random.PRNGKey(0), obs)
+    params = jax.jit(network.init)(jax.random.PRNGKey(0), np.zeros((1,) + info.obs_shape, np.uint8))
+    if greedy_action is not None:
+        head = params["params"]["Dense_0"]
+        head["kernel"] = jax.numpy.zeros_like(head["kernel"])
+        head["bias"] = jax.numpy.zeros_like(head["bias"]).at[greedy_action].set(1.0)
     pqn.save_params(SimpleNamespace(params=jax.tree.map(lambda x: x[None], params)), cfg,
-                    tmp_path, update=0)
-    result = pqn.evaluate_run(tmp_path, 2, eps=0.001)
-    assert result["env_kwargs"]["episodic_life"] is False
-    assert result["env_kwargs"]["reward_clip"] is False
-    assert result["env_kwargs"]["max_episode_steps"] == 40 and result["epsilon"] == 0.001
+                    run_dir, update=0)
+    return cfg
+
+
+def test_eval_plays_whole_games_across_lives_in_the_training_settings(tmp_path):
+    """A policy that never presses FIRE in Breakout: with the training's episodic life, envpool
+    serves again after each life loss, so every game ends by game over after all five lives
+    (with episodic life off it would stall at the first lost life until the time limit)."""
+    fake_run(tmp_path, "env=Breakout-v5", "seed=2", "env_kwargs.max_episode_steps=3000",
+             greedy_action=0)
+    result = pqn.evaluate_run(tmp_path, 2)
+    assert result["env_kwargs"]["episodic_life"] is True and result["env_backend"] == "envpool"
     (seed,) = result["seeds"]
-    assert seed["seed"] == 2 and seed["update"] == 0 and len(seed["returns"]) == 2
-    assert all(float(r).is_integer() and -21 <= r <= 21 for r in seed["returns"])  # raw points
-    assert seed["human_normalized"] == pytest.approx((seed["mean"] + 20.7) / (14.6 + 20.7))
+    assert seed["seed"] == 2 and seed["update"] == 0 and seed["returns"] == [0.0, 0.0]
+    assert max(seed["steps"]) < 1000  # game over long before the 3000-step limit
+
+
+def test_eval_scores_raw_points_with_reward_clipping_on(tmp_path):
+    fake_run(tmp_path, "env=SpaceInvaders-v5", "env_kwargs.max_episode_steps=300")
+    result = pqn.evaluate_run(tmp_path, 2, eps=1.0)  # uniformly random actions
+    assert result["env_kwargs"]["reward_clip"] is True and result["epsilon"] == 1.0
+    (seed,) = result["seeds"]
+    assert all(r % 5 == 0 for r in seed["returns"]) and max(seed["returns"]) >= 5  # invaders
+    assert seed["human_normalized"] == pytest.approx(
+        (seed["mean"] - 148.0) / (1668.7 - 148.0))
 
 
 def test_learning_curve_png(resumed, tmp_path):

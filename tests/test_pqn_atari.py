@@ -334,9 +334,8 @@ def test_env_step_interfaces_agree_on_an_atari_game():
         outs[interface] = jax.tree.map(np.asarray, roll(jnp.asarray(handle), jax.random.PRNGKey(0)))
     for a, b in zip(outs["xla"], outs["callback"]):
         np.testing.assert_array_equal(a, b)
-    _, reward, term, trunc, raw, game_over, restart = outs["xla"]
+    _, reward, term, trunc, raw, game_over = outs["xla"]
     assert term.any() and not np.array_equal(term, game_over)  # lives lost before the game ends
-    np.testing.assert_array_equal(restart, term | trunc)  # envpool: a reset step after every done
     assert (raw >= reward).all() and raw.max() >= 1  # raw scores, rewards clipped to 1
 
 
