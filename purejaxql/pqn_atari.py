@@ -32,8 +32,10 @@ owning envs [i * num_envs, (i + 1) * num_envs). Envpool's episode bookkeeping, a
     state. Its value max_a Q(s'_t, a) is the Q computed to act at step t + 1 (same network).
   * With episodic life a life loss sets terminated (a terminal for learning, lam cut and no
     bootstrap). The next step is again a reset step (action ignored, reward 0), but a soft one:
-    the game goes on, info["elapsed_step"] is not reset and the frame stack continues. The end
-    of the game, which scores are reported over, is info["terminated"] or a truncation.
+    envpool plays random no-ops and FIRE (use_fire_reset) and the game goes on;
+    info["elapsed_step"] is not reset and the frame stack continues. The end of the game, which
+    scores are reported over (in training and in mode=eval), is info["terminated"] or a
+    truncation.
   * info["reward"] is the raw, unclipped reward: reported scores use it, learning the clipped one.
 
     python purejaxql/pqn_atari.py env=Pong-v5
