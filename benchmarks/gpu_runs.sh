@@ -11,6 +11,9 @@
 #                                                        # CPU tests on this machine's jax and GPU (pytest among
 #                                                        # the wheels: EXTRA_PKGS="pytest==9.2.0 pluggy==1.7.0
 #                                                        # iniconfig==2.3.1" bash ../shared/device/prepare_wheels.sh)
+#   Atari without envpool (pqn_atari.py env_backend=ale, not yet run on a GPU): add ale-py to the wheels,
+#   EXTRA_PKGS="ale-py==0.12.1 gymnasium==1.3.0 farama-notifications cloudpickle" bash ../shared/device/prepare_wheels.sh,
+#   then SMOKE_TESTS=tests/test_atari_ale.py SMOKE_K=test bash benchmarks/gpu_runs.sh smoke
 # The four tasks train concurrently, one process each, sharing the GPU.
 set -uo pipefail
 cmd=$1; shift

@@ -64,7 +64,7 @@ def test_rewards_are_clipped_for_learning_and_raw_in_info():
 def test_life_losses_are_served_again_as_in_envpool():
     """Envpool presses FIRE after a life loss (use_fire_reset): a NOOP-only Breakout player
     loses all five lives within a few hundred steps on both backends, never stalling."""
-    import envpool
+    envpool = pytest.importorskip("envpool")
 
     noop = np.zeros((400, 2), np.int32)
     _, _, term, _, info = rollout(breakout(), noop)
