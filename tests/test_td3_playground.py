@@ -207,6 +207,33 @@ def test_vec_env_keeps_the_final_observation_at_time_limits():
 # ---------------------------------------------------------------------------------------------
 
 
+def test_randomised_models_do_not_reuse_the_training_keys(monkeypatch):
+    """make_train's randomised training envs: env i's model key must not be the training key
+    that PRNGKey(seed) splits into (split(k, n)[i] does not depend on n)."""
+    def pole_mass(model, rng):  # a toy domain randomiser
+        scale = jax.vmap(lambda k: jax.random.uniform(k, minval=0.5, maxval=2.0))(rng)
+        mass = jax.vmap(lambda s: model.body_mass.at[-1].multiply(s))(scale)
+        return (model.tree_replace({"body_mass": mass}),
+                jax.tree.map(lambda x: None, model).tree_replace({"body_mass": 0}))
+
+    load = td3.load_playground
+    monkeypatch.setattr(td3, "load_playground", lambda *a: load(*a)[:2] + (pole_mass,))
+    built = []
+
+    class Recorded(td3.VecEnv):  # VecEnv splits `rng` into the envs' model keys
+        def __init__(self, *args, **kwargs):
+            super().__init__(*args, **kwargs)
+            built.append(kwargs)
+
+    monkeypatch.setattr(td3, "VecEnv", Recorded)
+    config = small("env=CartpoleBalance", "env.impl=jax", "seed=3")
+    td3.make_train(config)
+    (rng,) = [k["rng"] for k in built if k.get("randomizer") is pole_mass]
+    keys = lambda k: {tuple(x) for x in np.asarray(jax.random.key_data(k))}  # noqa: E731
+    n = config["alg"]["num_envs"]
+    assert not keys(jax.random.split(rng, n)) & keys(jax.random.split(jax.random.PRNGKey(3), n))
+
+
 def test_every_task_composes_with_the_td3_preset_of_its_domain():
     """The shared task files select this script's presets; their PQN per-task values are the
     only differences (gamma for six tasks, plus an unused lam for the two Panda pick tasks)."""
