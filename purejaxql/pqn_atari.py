@@ -151,12 +151,11 @@ def validate(config: dict) -> None:
 
 def env_backend(config: dict) -> str:
     """'envpool', or 'ale' (ale-py's vector env, the fallback where envpool cannot be installed
-    or imported). `auto` takes envpool where it imports, else ale-py."""
+    or imported). `auto` takes envpool where it imports, else ale-py. (`validate` checks the
+    setting's value.)"""
     import importlib
 
     choice = config.get("env_backend", "auto")
-    if choice not in ("auto", "envpool", "ale"):
-        raise ConfigError(f"env_backend must be 'auto', 'envpool' or 'ale', got {choice!r}.")
     for backend, module, extra in (("envpool", "envpool", "atari"), ("ale", "ale_py", "ale")):
         try:
             importlib.import_module(module)
@@ -222,10 +221,10 @@ def env_info(config: dict) -> EnvInfo:
     the Atari settings of the preset mean nothing to a vector env)."""
     name, backend = config["env"], env_backend(config)
     check_env_name(name, backend)
-    if backend == "ale" and config.get("env_interface", "auto") == "xla":
-        raise ConfigError("env_backend=ale steps through the callback interface only; "
-                          "set env_interface=auto or env_interface=callback.")
     if backend == "ale":
+        if config.get("env_interface", "auto") == "xla":
+            raise ConfigError("env_backend=ale steps through the callback interface only; "
+                              "set env_interface=auto or env_interface=callback.")
         accepted = set(ALE_KWARGS)
     else:
         import envpool
@@ -314,17 +313,17 @@ class ALEVectorEnv:
         self.env.close()
 
 
-def make_envs(config: dict, info: EnvInfo, env_seed: list, **overrides):
-    """len(env_seed) envs of config['env'] with info's settings (and `overrides` of them), the
-    j-th seeded with env_seed[j], on info's backend."""
-    kwargs = {**info.kwargs, **overrides}
+def make_envs(config: dict, info: EnvInfo, env_seed: list):
+    """len(env_seed) envs of config['env'] with info's settings, the j-th seeded with
+    env_seed[j], on info's backend."""
     if info.backend == "ale":
-        return ALEVectorEnv(ale_names()[config["env"]], env_seed, config["env_threads"], **kwargs)
+        return ALEVectorEnv(ale_names()[config["env"]], env_seed, config["env_threads"],
+                            **info.kwargs)
     import envpool
 
     return envpool.make(config["env"], env_type="gymnasium", num_envs=len(env_seed),
                         batch_size=len(env_seed), env_seed=env_seed,
-                        num_threads=config["env_threads"], **kwargs)
+                        num_threads=config["env_threads"], **info.kwargs)
 
 
 def make_pool(config: dict, info: EnvInfo):
