@@ -21,6 +21,29 @@ def compose(config_name="pqn_playground", overrides=()):
     return config
 
 
+def atari_step_rollout(pqn_atari, config, steps, seed=0):
+    """pqn_atari's make_env_step outputs over `steps` steps of uniformly random actions, jitted,
+    on a fresh pool of config's envs: (obs, reward, terminated, truncated, raw, game over) as
+    NumPy arrays [steps, envs, ...]."""
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    info = pqn_atari.env_info(config)
+    env = pqn_atari.make_pool(config, info)
+    handle, step = pqn_atari.make_env_step(env, config, info)
+    env.reset()
+    n = config["num_seeds"] * config["alg"]["num_envs"]
+
+    @jax.jit
+    def roll(handle, rng):
+        def body(h, key):
+            return step(h, jax.random.randint(key, (n,), 0, info.num_actions))
+        return jax.lax.scan(body, handle, jax.random.split(rng, steps))[1]
+
+    return jax.tree.map(np.asarray, roll(jnp.asarray(handle), jax.random.PRNGKey(seed)))
+
+
 SMALL = ["alg.num_envs=16", "alg.num_steps=8", "alg.num_minibatches=4", "alg.num_epochs=1",
          "alg.actor_hidden=[32,32]", "alg.critic_hidden=[64,64]", "alg.num_eval_envs=8"]
 

@@ -5,11 +5,9 @@ time limits in agent steps), the backend choice and its errors, and a short Pong
 script and mode=eval."""
 
 import importlib
-import jax
-import jax.numpy as jnp
 import numpy as np
 import pytest
-from conftest import compose
+from conftest import atari_step_rollout, compose
 
 from purejaxql import pqn_atari as pqn
 
@@ -154,19 +152,7 @@ def test_envpool_names_of_every_reference_game():
 
 def test_script_step_through_ale():
     config = ale_config("env_kwargs.max_episode_steps=80", env="Breakout-v5")
-    info = pqn.env_info(config)
-    env = pqn.make_pool(config, info)
-    handle, step = pqn.make_env_step(env, config, info)
-    env.reset()
-
-    @jax.jit
-    def roll(handle, rng):
-        def body(h, key):
-            return step(h, jax.random.randint(key, (4,), 0, info.num_actions))
-        return jax.lax.scan(body, handle, jax.random.split(rng, 300))[1]
-
-    obs, reward, term, trunc, raw, game_over = jax.tree.map(
-        np.asarray, roll(jnp.asarray(handle), jax.random.PRNGKey(0)))
+    obs, reward, term, trunc, raw, game_over = atari_step_rollout(pqn, config, 300)
     assert obs.shape == (300, 4, 4, 84, 84) and obs.dtype == np.uint8
     assert (term & ~game_over).any() and trunc.any() and (game_over <= term).all()
     assert (raw >= reward).all()

@@ -10,7 +10,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from conftest import ROOT, compose
+from conftest import ROOT, atari_step_rollout, compose
 from references import random_episode_ends, reference_targets
 
 from purejaxql import pqn_atari as pqn
@@ -317,21 +317,10 @@ def test_env_step_interfaces_agree_on_an_atari_game():
     """make_env_step's two interfaces, on two pools with the same env seeds and actions, return
     the same observations, clipped and raw rewards, life-loss terminals and game ends."""
     config = atari_config("env_threads=1", env="Breakout-v5")
-    info = pqn.env_info(config)
     outs = {}
     for interface in ("xla", "callback"):
         config["env_interface"] = interface
-        env = pqn.make_pool(config, info)
-        handle, step = pqn.make_env_step(env, config, info)
-        env.reset()
-
-        @jax.jit
-        def roll(handle, rng):
-            def body(h, key):
-                return step(h, jax.random.randint(key, (4,), 0, info.num_actions))
-            return jax.lax.scan(body, handle, jax.random.split(rng, 400))[1]
-
-        outs[interface] = jax.tree.map(np.asarray, roll(jnp.asarray(handle), jax.random.PRNGKey(0)))
+        outs[interface] = atari_step_rollout(pqn, config, 400)
     for a, b in zip(outs["xla"], outs["callback"]):
         np.testing.assert_array_equal(a, b)
     _, reward, term, trunc, raw, game_over = outs["xla"]
