@@ -103,9 +103,10 @@ def test_env_seeds_fix_the_games():
     a, b = rollout(breakout(seed=5), actions), rollout(breakout(seed=5), actions)
     for x, y in zip(a[:4], b[:4]):
         np.testing.assert_array_equal(x, y)
-    c = rollout(pqn.ALEVectorEnv("breakout", [5, 6], 1, repeat_action_probability=0.25),
-                actions)
-    assert not np.array_equal(a[0], c[0])
+    assert not np.array_equal(a[0], rollout(breakout(seed=7), actions)[0])  # other seeds
+    sticky = [rollout(pqn.ALEVectorEnv("breakout", [5, 6], 1, repeat_action_probability=0.25),
+                      actions)[0] for _ in range(2)]
+    np.testing.assert_array_equal(*sticky)  # sticky actions' draws come from the seeds too
 
 
 def hide_modules(monkeypatch, *names):
