@@ -341,8 +341,14 @@ def schedule_sizes(config: dict) -> dict:
                 grad_steps=max(num_updates - first, 0) * alg["num_grad_steps"])
 
 
+def seed_keys(seed, num_seeds: int):
+    """One PRNG key per vmapped seed. Seed i of a `num_seeds` run is labelled `seed + i` in the
+    metrics and trains from PRNGKey(seed + i), exactly as the single run `seed=seed+i` does."""
+    return jax.vmap(jax.random.PRNGKey)(seed + jnp.arange(num_seeds))
+
+
 def make_train(config: dict, log_fn: Callable | None = None, env=None):
-    """Return `train(rng) -> (final TrainState per seed, metrics [chunks, seeds])`, jit-able.
+    """Return `train(seed) -> (final TrainState per seed, metrics [chunks, seeds])`, jit-able.
 
     `env`, a (gymnax env, env params) pair, replaces the game named by config['env'] (for tests).
     `log_fn(chunk, metrics)` is called on the host after every chunk.
@@ -480,8 +486,8 @@ def make_train(config: dict, log_fn: Callable | None = None, env=None):
         )
         return ts, metrics
 
-    def train(rng):
-        ts = jax.vmap(init)(jax.random.split(rng, config["num_seeds"]))
+    def train(seed):
+        ts = jax.vmap(init)(seed_keys(seed, config["num_seeds"]))
 
         def chunk(ts, i):
             ts, metrics = jax.vmap(run_chunk, in_axes=(0, None))(ts, i)
@@ -610,11 +616,11 @@ def run(config: dict, run_dir: Path) -> dict:
           f"{config['alg']['num_grad_steps']} gradient step(s), {config['num_seeds']} seed(s), "
           f"{sizes['num_chunks']} evaluations)...")
     t = time.time()
-    compiled = jax.jit(train).lower(jax.random.PRNGKey(config["seed"])).compile()
+    compiled = jax.jit(train).lower(config["seed"]).compile()
     print(f"Compiled in {time.time() - t:.0f}s; training.")
     logger.start()
     try:
-        ts, _ = jax.block_until_ready(compiled(jax.random.PRNGKey(config["seed"])))
+        ts, _ = jax.block_until_ready(compiled(config["seed"]))
     except Exception as e:  # a callback error (e.g. divergence) arrives wrapped by XLA
         message = str(e)
         if "Training diverged" in message:

@@ -349,8 +349,14 @@ def schedule_sizes(config: dict) -> dict:
                 updates_per_chunk=updates_per_chunk, num_updates=num_chunks * updates_per_chunk)
 
 
+def seed_keys(seed, num_seeds: int):
+    """One PRNG key per vmapped seed. Seed i of a `num_seeds` run is labelled `seed + i` in the
+    metrics and trains from PRNGKey(seed + i), exactly as the single run `seed=seed+i` does."""
+    return jax.vmap(jax.random.PRNGKey)(seed + jnp.arange(num_seeds))
+
+
 def make_train(config: dict, log_fn: Callable | None = None, env=None):
-    """Return `train(rng) -> (final TrainState per seed, metrics [chunks, seeds])`, jit-able.
+    """Return `train(seed) -> (final TrainState per seed, metrics [chunks, seeds])`, jit-able.
 
     `env`, a (gymnax env, env params) pair, replaces the game named by config['env'] (for tests).
     `log_fn(chunk, metrics)` is called on the host after every chunk.
@@ -477,8 +483,8 @@ def make_train(config: dict, log_fn: Callable | None = None, env=None):
         )
         return ts, metrics
 
-    def train(rng):
-        rngs = jax.random.split(rng, config["num_seeds"])
+    def train(seed):
+        rngs = seed_keys(seed, config["num_seeds"])
         # The orthogonal init runs a QR decomposition. vmapped over seeds it would be one batched
         # QR, which jaxlib's CPU backend can deadlock on (its LAPACK kernel waits for tasks on a
         # thread pool that it occupies itself; seen on 2 cores), so each seed's parameters are
@@ -614,11 +620,11 @@ def run(config: dict, run_dir: Path) -> dict:
     print(f"Compiling ({sizes['num_updates']} updates of {sizes['batch']} env steps, "
           f"{config['num_seeds']} seed(s), {sizes['num_chunks']} evaluations)...")
     t = time.time()
-    compiled = jax.jit(train).lower(jax.random.PRNGKey(config["seed"])).compile()
+    compiled = jax.jit(train).lower(config["seed"]).compile()
     print(f"Compiled in {time.time() - t:.0f}s; training.")
     logger.start()
     try:
-        ts, _ = jax.block_until_ready(compiled(jax.random.PRNGKey(config["seed"])))
+        ts, _ = jax.block_until_ready(compiled(config["seed"]))
     except Exception as e:  # a callback error (e.g. divergence) arrives wrapped by XLA
         message = str(e)
         if "Training diverged" in message:

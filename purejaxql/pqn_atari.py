@@ -530,12 +530,18 @@ class Trainer(NamedTuple):
     """What `make_trainer` builds. TrainStates and Runners hold every seed (leading seed axis)."""
 
     sizes: dict  # schedule_sizes(config)
-    init: Callable  # init(rng) -> TrainState of all seeds
+    init: Callable  # init(seed) -> TrainState of seeds seed, seed+1, ...
     start: Callable  # start(ts, update) -> Runner on freshly reset envs (host call, not jit-able)
     run_chunk: Callable  # run_chunk(runner) -> (runner, metrics per seed): one logging chunk
-    train: Callable  # train(rng) -> (final Runner, metrics [chunks, seeds]): every chunk in one jit
+    train: Callable  # train(seed) -> (final Runner, metrics [chunks, seeds]): every chunk in one jit
     network: nn.Module
     info: EnvInfo
+
+
+def seed_keys(seed, num_seeds: int):
+    """One PRNG key per vmapped seed. Seed i of a `num_seeds` run is labelled `seed + i` in the
+    metrics and trains from PRNGKey(seed + i), exactly as the single run `seed=seed+i` does."""
+    return jax.vmap(jax.random.PRNGKey)(seed + jnp.arange(num_seeds))
 
 
 def make_trainer(config: dict, log_fn: Callable | None = None) -> Trainer:
@@ -663,8 +669,8 @@ def make_trainer(config: dict, log_fn: Callable | None = None) -> Trainer:
         )
         return runner, metrics
 
-    def init_all(rng) -> TrainState:
-        return jax.vmap(init)(jax.random.split(rng, num_seeds))
+    def init_all(seed) -> TrainState:
+        return jax.vmap(init)(seed_keys(seed, num_seeds))
 
     def runner_from(ts, env_handle, obs, update) -> Runner:
         def zeros(dtype=jnp.float32):  # separate buffers: run_chunk's donated inputs must not alias
@@ -678,8 +684,8 @@ def make_trainer(config: dict, log_fn: Callable | None = None) -> Trainer:
         before the first run_chunk, and on resume (the envs then start fresh games)."""
         return runner_from(ts, jnp.asarray(handle), jnp.asarray(reset_envs()), update)
 
-    def train(rng):
-        ts = init_all(rng)
+    def train(seed):
+        ts = init_all(seed)
         obs = io_callback(
             reset_envs, jax.ShapeDtypeStruct((num_seeds * num_envs,) + info.obs_shape,
                                              info.obs_dtype))
@@ -699,7 +705,7 @@ def make_trainer(config: dict, log_fn: Callable | None = None) -> Trainer:
 
 
 def make_train(config: dict, log_fn: Callable | None = None):
-    """Return `train(rng) -> (final Runner, metrics [chunks, seeds])`, jit-able (see make_trainer).
+    """Return `train(seed) -> (final Runner, metrics [chunks, seeds])`, jit-able (see make_trainer).
 
     Every call of `train` first resets the pool, so the same function can run again, but
     envpool's RNGs carry on: for a bit-identical repeat build a new one with make_train.
@@ -866,8 +872,8 @@ def load_checkpoint(run_dir: Path, template) -> tuple[Checkpoint, dict]:
     return jax.tree_util.tree_unflatten(treedef, leaves), meta
 
 
-def checkpoint_template(trainer: Trainer, rng) -> Checkpoint:
-    return jax.eval_shape(lambda r: Checkpoint(trainer.init(r), jnp.zeros((), jnp.int32)), rng)
+def checkpoint_template(trainer: Trainer, seed) -> Checkpoint:
+    return jax.eval_shape(lambda s: Checkpoint(trainer.init(s), jnp.zeros((), jnp.int32)), seed)
 
 
 def config_difference(saved: dict, config: dict) -> str | None:
@@ -991,10 +997,9 @@ def run(config: dict, run_dir: Path) -> dict:
     trainer = make_trainer(config)
     sizes = trainer.sizes
     jax.config.update("jax_default_matmul_precision", config["matmul_precision"])
-    rng = jax.random.PRNGKey(config["seed"])
     state, rows, start, elapsed = None, None, 0, 0.0
     if resume:
-        state, meta = load_checkpoint(run_dir, checkpoint_template(trainer, rng))
+        state, meta = load_checkpoint(run_dir, checkpoint_template(trainer, config["seed"]))
         rows = truncate_metrics(run_dir / "metrics.csv", meta["update"])
         start, elapsed = meta["chunks_done"], meta["wall_time"]
         print(f"Resuming {run_dir} after chunk {start}/{sizes['num_chunks']} (update "
@@ -1005,7 +1010,7 @@ def run(config: dict, run_dir: Path) -> dict:
           f"{config['num_seeds']} seed(s), {sizes['num_chunks']} logging points)...")
     t = time.time()
     if state is None:
-        state = Checkpoint(jax.jit(trainer.init)(rng), 0)
+        state = Checkpoint(jax.jit(trainer.init)(config["seed"]), 0)
     # The envs' state lives in envpool's C++ pool and is in no checkpoint: a resumed run resets
     # them here (fresh games; the games in progress at the crash are lost) while the parameters,
     # optimiser states, RNG keys and update counter (epsilon and lr schedules) continue.

@@ -359,11 +359,17 @@ class Trainer(NamedTuple):
     """What `make_trainer` builds. All TrainStates hold every seed (leading axis `num_seeds`)."""
 
     sizes: dict  # schedule_sizes(config)
-    init: Callable  # init(rng) -> TrainState of all seeds
+    init: Callable  # init(seed) -> TrainState of seeds seed, seed+1, ...
     run_chunk: Callable  # run_chunk(ts) -> (ts, metrics per seed): one evaluation chunk
-    train: Callable  # train(rng) -> (final ts, metrics [chunks, seeds]): every chunk in one scan
+    train: Callable  # train(seed) -> (final ts, metrics [chunks, seeds]): every chunk in one scan
     evaluate: Callable  # evaluate(params, rng, n) -> n greedy episode returns (one seed)
     network: nn.Module
+
+
+def seed_keys(seed, num_seeds: int):
+    """One PRNG key per vmapped seed. Seed i of a `num_seeds` run is labelled `seed + i` in the
+    metrics and trains from PRNGKey(seed + i), exactly as the single run `seed=seed+i` does."""
+    return jax.vmap(jax.random.PRNGKey)(seed + jnp.arange(num_seeds))
 
 
 def make_trainer(config: dict, env=None, log_fn: Callable | None = None) -> Trainer:
@@ -518,26 +524,26 @@ def make_trainer(config: dict, env=None, log_fn: Callable | None = None) -> Trai
     shard = partial(jax.shard_map, mesh=mesh, check_vma=False)
     init_all = shard(jax.vmap(init), in_specs=(seed_spec,), out_specs=state_spec)
 
-    def init_seeds(rng) -> TrainState:
-        return init_all(jax.random.split(rng, config["num_seeds"]))
+    def init_seeds(seed) -> TrainState:
+        return init_all(seed_keys(seed, config["num_seeds"]))
 
     run_chunk = shard(jax.vmap(run_chunk_seed), in_specs=(state_spec,),
                       out_specs=(state_spec, metric_spec))
 
-    def train(rng):
+    def train(seed):
         def chunk(ts, i):
             ts, metrics = run_chunk(ts)
             if log_fn is not None:
                 jax.debug.callback(log_fn, i, metrics, ordered=True)
             return ts, metrics
 
-        return jax.lax.scan(chunk, init_seeds(rng), jnp.arange(sizes["num_chunks"]))
+        return jax.lax.scan(chunk, init_seeds(seed), jnp.arange(sizes["num_chunks"]))
 
     return Trainer(sizes, init_seeds, run_chunk, train, evaluate, network)
 
 
 def make_train(config: dict, log_fn: Callable | None = None, env=None):
-    """Return `train(rng) -> (final TrainState per seed, metrics [chunks, seeds])`, jit-able:
+    """Return `train(seed) -> (final TrainState per seed, metrics [chunks, seeds])`, jit-able:
     every chunk in one jitted scan (see make_trainer). `env`, a (gymnax env, env params) pair,
     replaces the game named by config['env'] (for tests); `log_fn(chunk, metrics)` is called on
     the host after every chunk."""
@@ -825,9 +831,8 @@ def run(config: dict, run_dir: Path, env=None) -> dict:
                                name=f"pqn_{config['env']}_s{config['seed']}")
     trainer = make_trainer(config, env)
     sizes = trainer.sizes
-    rng = jax.random.PRNGKey(config["seed"])
     t = time.time()
-    ts, rows, start, elapsed = jax.jit(trainer.init)(rng), None, 0, 0.0
+    ts, rows, start, elapsed = jax.jit(trainer.init)(config["seed"]), None, 0, 0.0
     if resume:  # the checkpoint's arrays, placed (sharded) exactly as a fresh state's
         saved, meta = load_checkpoint(run_dir, ts)
         ts = jax.device_put(saved, jax.tree.map(lambda x: x.sharding, ts))

@@ -339,9 +339,8 @@ def critic_input(obs: dict) -> jax.Array:
 
 
 def randomizer_key(seed: int) -> jax.Array:
-    """The domain randomiser's key: its own stream, apart from the training keys that
-    PRNGKey(seed) is split into (split(k, n)[i] does not depend on n, so splitting PRNGKey(seed)
-    for both would give env i's randomised model the key of seed i's network)."""
+    """The domain randomiser's key: its own stream, apart from the seeds' training keys
+    (PRNGKey(seed + i), see seed_keys) and what they are split into."""
     return jax.random.fold_in(jax.random.PRNGKey(seed), 0x5EED)
 
 
@@ -535,14 +534,20 @@ class Trainer(NamedTuple):
     """What `make_trainer` builds. All TrainStates hold every seed (leading axis `num_seeds`)."""
 
     sizes: dict  # schedule_sizes(config)
-    init: Callable  # init(rng) -> TrainState of all seeds
+    init: Callable  # init(seed) -> TrainState of seeds seed, seed+1, ...
     run_chunk: Callable  # run_chunk(ts) -> (ts, metrics per seed): one evaluation chunk
-    train: Callable  # train(rng) -> (final ts, metrics [chunks, seeds]): every chunk in one scan
+    train: Callable  # train(seed) -> (final ts, metrics [chunks, seeds]): every chunk in one scan
     policy: Callable  # policy(actor_params, obs_stats, obs) -> deterministic action (one seed)
     evaluate: Callable  # evaluate(actor_params, obs_stats, rng, n) -> n episode returns (one seed)
     vec_env: Callable  # vec_env(n) -> VecEnv of n nominal (not randomised) envs
     env: Any  # the single-env task (Playground env, or the env passed in)
     actor: nn.Module
+
+
+def seed_keys(seed, num_seeds: int):
+    """One PRNG key per vmapped seed. Seed i of a `num_seeds` run is labelled `seed + i` in the
+    metrics and trains from PRNGKey(seed + i), exactly as the single run `seed=seed+i` does."""
+    return jax.vmap(jax.random.PRNGKey)(seed + jnp.arange(num_seeds))
 
 
 def make_trainer(config: dict, env=None, episode_length=None, log_fn: Callable | None = None):
@@ -771,26 +776,26 @@ def make_trainer(config: dict, env=None, episode_length=None, log_fn: Callable |
     shard = partial(jax.shard_map, mesh=mesh, check_vma=False)
     init_all = shard(jax.vmap(init_seed), in_specs=(seed_spec,), out_specs=ts_spec)
 
-    def init(rng) -> TrainState:
-        return init_all(jax.random.split(rng, config["num_seeds"]))
+    def init(seed) -> TrainState:
+        return init_all(seed_keys(seed, config["num_seeds"]))
 
     run_chunk = shard(jax.vmap(run_chunk_seed), in_specs=(ts_spec,),
                       out_specs=(ts_spec, metric_spec))
 
-    def train(rng):
+    def train(seed):
         def chunk(ts, i):
             ts, metrics = run_chunk(ts)
             if log_fn is not None:
                 jax.debug.callback(log_fn, i, metrics, ordered=True)
             return ts, metrics
 
-        return jax.lax.scan(chunk, init(rng), jnp.arange(sizes["num_chunks"]))
+        return jax.lax.scan(chunk, init(seed), jnp.arange(sizes["num_chunks"]))
 
     return Trainer(sizes, init, run_chunk, train, policy, evaluate, vec_env, env, actor)
 
 
 def make_train(config: dict, env=None, episode_length=None, log_fn: Callable | None = None):
-    """`train(rng) -> (final TrainState per seed, metrics [chunks, seeds])`, jit-able: every
+    """`train(seed) -> (final TrainState per seed, metrics [chunks, seeds])`, jit-able: every
     chunk in one jitted scan (see make_trainer)."""
     return make_trainer(config, env, episode_length, log_fn).train
 
@@ -1086,10 +1091,9 @@ def run(config: dict, run_dir: Path, env=None, episode_length=None) -> dict:
     trainer = make_trainer(config, env, episode_length)
     sizes = trainer.sizes
     jax.config.update("jax_default_matmul_precision", config["matmul_precision"])
-    rng = jax.random.PRNGKey(config["seed"])
     ts, rows, start, elapsed = None, None, 0, 0.0
     if resume:
-        ts, meta = load_checkpoint(run_dir, jax.eval_shape(trainer.init, rng))
+        ts, meta = load_checkpoint(run_dir, jax.eval_shape(trainer.init, config["seed"]))
         rows = truncate_metrics(run_dir / "metrics.csv", meta["update"])
         start, elapsed = meta["chunks_done"], meta["wall_time"]
         print(f"Resuming {run_dir} after chunk {start}/{sizes['num_chunks']} (update "
@@ -1099,7 +1103,7 @@ def run(config: dict, run_dir: Path, env=None, episode_length=None) -> dict:
           f"{config['num_seeds']} seed(s), {sizes['num_chunks']} evaluations)...")
     t = time.time()
     if ts is None:
-        ts = jax.jit(trainer.init)(rng)
+        ts = jax.jit(trainer.init)(config["seed"])
     run_chunk = jax.jit(trainer.run_chunk, donate_argnums=0).lower(ts).compile()
     print(f"Compiled in {time.time() - t:.0f}s; training.")
     logger.start(elapsed)

@@ -323,9 +323,8 @@ def critic_input(obs: dict) -> jax.Array:
 
 
 def randomizer_key(seed: int) -> jax.Array:
-    """The domain randomiser's key: its own stream, apart from the training keys that
-    PRNGKey(seed) is split into (split(k, n)[i] does not depend on n, so splitting PRNGKey(seed)
-    for both would give env i's randomised model the key of seed i's network)."""
+    """The domain randomiser's key: its own stream, apart from the seeds' training keys
+    (PRNGKey(seed + i), see seed_keys) and what they are split into."""
     return jax.random.fold_in(jax.random.PRNGKey(seed), 0x5EED)
 
 
@@ -515,8 +514,14 @@ def schedule_sizes(config: dict) -> dict:
                 actor_steps=critic_steps // int(alg["policy_frequency"]))
 
 
+def seed_keys(seed, num_seeds: int):
+    """One PRNG key per vmapped seed. Seed i of a `num_seeds` run is labelled `seed + i` in the
+    metrics and trains from PRNGKey(seed + i), exactly as the single run `seed=seed+i` does."""
+    return jax.vmap(jax.random.PRNGKey)(seed + jnp.arange(num_seeds))
+
+
 def make_train(config: dict, env=None, episode_length=None, log_fn: Callable | None = None):
-    """Return `train(rng) -> (final TrainState per seed, metrics [chunks, seeds])`, jit-able.
+    """Return `train(seed) -> (final TrainState per seed, metrics [chunks, seeds])`, jit-able.
 
     `env` (with `episode_length`) replaces the Playground task, for tests and custom tasks; it
     needs reset(rng)/step(state, action) on single envs and states with .obs/.reward/.done/.data
@@ -703,8 +708,8 @@ def make_train(config: dict, env=None, episode_length=None, log_fn: Callable | N
         )
         return ts, metrics
 
-    def train(rng):
-        ts = jax.vmap(init)(jax.random.split(rng, config["num_seeds"]))
+    def train(seed):
+        ts = jax.vmap(init)(seed_keys(seed, config["num_seeds"]))
 
         def chunk(ts, i):
             ts, metrics = jax.vmap(run_chunk, in_axes=(0, None))(ts, i)
@@ -880,11 +885,11 @@ def run(config: dict, run_dir: Path) -> dict:
           f"{config['alg']['num_updates']} gradient steps, {config['num_seeds']} seed(s), "
           f"{sizes['num_chunks']} evaluations)...")
     t = time.time()
-    compiled = jax.jit(train).lower(jax.random.PRNGKey(config["seed"])).compile()
+    compiled = jax.jit(train).lower(config["seed"]).compile()
     print(f"Compiled in {time.time() - t:.0f}s; training.")
     logger.start()
     try:
-        ts, _ = jax.block_until_ready(compiled(jax.random.PRNGKey(config["seed"])))
+        ts, _ = jax.block_until_ready(compiled(config["seed"]))
     except Exception as e:  # a callback error (e.g. divergence) arrives wrapped by XLA
         message = str(e)
         if "Training diverged" in message:

@@ -29,7 +29,7 @@ def main(spec_path, out_path):
 
             kwargs = dict(env=GymnaxPendulum(), episode_length=200)
         train = module.make_train(config, **kwargs)
-        ts, metrics = jax.jit(train)(jax.random.PRNGKey(config["seed"]))
+        ts, metrics = jax.jit(train)(config["seed"])
         for key, value in metrics.items():
             out[f"{name}/metric/{key}"] = np.asarray(value)
         if spec["script"] == "pqn_playground":  # both networks and the normaliser statistics

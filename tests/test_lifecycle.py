@@ -226,7 +226,7 @@ def test_video_of_a_dm_control_run(tmp_path):
     # a run directory with an untrained policy: config.yaml and params as training writes them
     config = compose(overrides=SMALL + ["env=CartpoleBalance", "env.impl=jax", "alg.num_envs=4",
                                         "alg.total_timesteps=1024"])
-    ts = jax.jit(pqn.make_trainer(config).init)(jax.random.PRNGKey(0))
+    ts = jax.jit(pqn.make_trainer(config).init)(0)
     (tmp_path / "config.yaml").write_text(yaml.safe_dump(config))
     pqn.save_params(ts, config, tmp_path)
     env = dict(os.environ, MUJOCO_GL=backend)

@@ -261,7 +261,7 @@ def test_nan_stops_with_the_step_and_quantity_after_saving_metrics(tmp_path):
 
 def train(config, seed=None):
     fn = jax.jit(pqn.make_train(config))
-    return jax.block_until_ready(fn(jax.random.PRNGKey(config["seed"] if seed is None else seed)))
+    return jax.block_until_ready(fn(config["seed"] if seed is None else seed))
 
 
 def check_metrics(metrics, chunks, seeds):
@@ -299,6 +299,13 @@ def test_lunar_lander_vector_path_two_seeds():
     # the two seeds differ (own parameters and own envs)
     a, b = np.asarray(params["Dense_0"]["kernel"])
     assert not np.array_equal(a, b)
+
+
+def test_seed_i_of_a_vmapped_run_starts_as_the_single_run_labelled_seed_plus_i():
+    pair = jax.jit(pqn.make_trainer(atari_config("num_seeds=2", env="LunarLander-v3")).init)(0)
+    single = jax.jit(pqn.make_trainer(atari_config(env="LunarLander-v3")).init)(1)
+    for a, b in zip(jax.tree.leaves(pair), jax.tree.leaves(single)):
+        np.testing.assert_array_equal(np.asarray(a)[1], np.asarray(b)[0])
 
 
 def test_same_seed_reproduces_identical_metrics():

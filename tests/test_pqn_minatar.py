@@ -316,7 +316,7 @@ def test_nan_stops_with_the_step_and_quantity_after_saving_metrics(tmp_path):
     train = pqn.make_train(config, log_fn=logger, env=env)
     with pytest.raises(Exception, match=r"Training diverged: the TD loss became NaN/Inf by update 2 "
                                         r"\(env step 64\)"):
-        jax.block_until_ready(jax.jit(train)(jax.random.PRNGKey(0)))
+        jax.block_until_ready(jax.jit(train)(0))
     lines = (tmp_path / "metrics.csv").read_text().splitlines()
     assert lines[0].startswith("seed,update,env_steps,wall_time,eval_return,train_return")
     assert len(lines) == 2
@@ -336,7 +336,7 @@ def tiny_train():
 
 
 def test_a_few_updates_give_finite_metrics_of_the_right_shape(tiny_train):
-    ts, metrics = tiny_train(jax.random.PRNGKey(0))
+    ts, metrics = tiny_train(0)
     for key in ("td_loss", "q_mean", "target_mean", "eval_return", "epsilon", "lr"):
         assert metrics[key].shape == (3, 2), key
         assert np.isfinite(np.asarray(metrics[key])).all(), key
@@ -354,14 +354,18 @@ def test_a_few_updates_give_finite_metrics_of_the_right_shape(tiny_train):
 
 
 def test_same_seed_reproduces_identical_metrics(tiny_train):
-    ta, ma = tiny_train(jax.random.PRNGKey(3))
-    tb, mb = tiny_train(jax.random.PRNGKey(3))
+    ta, ma = tiny_train(3)
+    tb, mb = tiny_train(3)
     for key in ma:
         np.testing.assert_array_equal(np.asarray(ma[key]), np.asarray(mb[key]))
     for a, b in zip(jax.tree.leaves(ta.params), jax.tree.leaves(tb.params)):
         np.testing.assert_array_equal(a, b)
-    _, mc = tiny_train(jax.random.PRNGKey(4))
+    _, mc = tiny_train(4)
     assert not np.array_equal(np.asarray(ma["td_loss"]), np.asarray(mc["td_loss"]))
+    # seed i of a vmapped run is the run labelled seed + i: train(3)'s second seed is train(4)'s first
+    for key in ma:
+        np.testing.assert_allclose(np.asarray(ma[key])[:, 1], np.asarray(mc[key])[:, 0],
+                                   rtol=1e-5, atol=1e-6, err_msg=key)
 
 
 LEARN = ["alg.num_envs=64", "alg.num_steps=16", "alg.num_minibatches=8", "alg.num_epochs=2",

@@ -157,7 +157,7 @@ def test_vec_env_time_limit_and_termination(full_reset):
 def test_dict_observations_feed_actor_state_and_critic_privileged_state(small_config):
     config = small_config("env=CheetahRun", "alg.total_timesteps=512", "num_evals=1")
     train = pqn.make_train(config, env=DictPointMass(), episode_length=DictPointMass.episode_length)
-    ts, metrics = jax.jit(train)(jax.random.PRNGKey(0))
+    ts, metrics = jax.jit(train)(0)
     assert set(ts.obs_stats) == {"actor", "critic"}
     assert ts.obs_stats["actor"].mean.shape == (1, 2) and ts.obs_stats["critic"].mean.shape == (1, 4)
     first_actor = ts.actor_params["params"]["MLP_0"]["Dense_0"]["kernel"]
@@ -295,7 +295,7 @@ def test_nan_stops_with_the_step_and_quantity_after_saving_metrics(small_config,
     train = pqn.make_train(config, env=NaNRewardEnv(nan_from=3), episode_length=10, log_fn=logger)
     with pytest.raises(Exception, match=r"Training diverged: the critic loss became NaN/Inf by update 4 "
                                         r"\(env step 512\)"):
-        jax.block_until_ready(jax.jit(train)(jax.random.PRNGKey(0)))
+        jax.block_until_ready(jax.jit(train)(0))
     lines = (tmp_path / "metrics.csv").read_text().splitlines()
     assert lines[0].startswith("seed,update,env_steps") and len(lines) == 2
 
@@ -345,12 +345,26 @@ def test_same_seed_reproduces_identical_metrics():
     env = GymnaxPendulum()
     # one compiled program, run three times: reproducibility must not rest on recompiling
     train = jax.jit(pqn.make_train(config, env=env, episode_length=env.episode_length))
-    _, ma = train(jax.random.PRNGKey(3))
-    _, mb = train(jax.random.PRNGKey(3))
+    _, ma = train(3)
+    _, mb = train(3)
     for key in ma:
         np.testing.assert_array_equal(np.asarray(ma[key]), np.asarray(mb[key]))
-    _, mc = train(jax.random.PRNGKey(4))
+    _, mc = train(4)
     assert not np.array_equal(np.asarray(ma["eval_return"]), np.asarray(mc["eval_return"]))
+
+
+def test_seed_i_of_a_vmapped_run_starts_as_the_single_run_labelled_seed_plus_i():
+    env = GymnaxPendulum()
+
+    def init(seed, num_seeds):
+        config = compose(overrides=PENDULUM + [f"num_seeds={num_seeds}"])
+        return jax.jit(pqn.make_trainer(config, env=env, episode_length=env.episode_length).init)(seed)
+
+    pair, single = init(0, 2), init(1, 1)
+    for a, b in zip(jax.tree.leaves(pair), jax.tree.leaves(single)):
+        np.testing.assert_array_equal(np.asarray(a)[1], np.asarray(b)[0])
+    np.testing.assert_array_equal(jax.random.key_data(pqn.seed_keys(5, 3)),
+                                  jax.random.key_data(jax.vmap(jax.random.PRNGKey)(np.arange(5, 8))))
 
 
 @pytest.mark.slow

@@ -317,7 +317,7 @@ def test_dict_observations_and_nan_stop(tmp_path):
     reward stops training with the update, env step and quantity, after writing the metrics."""
     config = small("alg.total_timesteps=256", "num_evals=2")
     train = td3.make_train(config, env=DictPointMass(), episode_length=DictPointMass.episode_length)
-    ts, metrics = jax.jit(train)(jax.random.PRNGKey(0))
+    ts, metrics = jax.jit(train)(0)
     assert set(ts.obs_stats) == {"actor", "critic"} and set(ts.buffer.experience.obs) == {"actor", "critic"}
     first_actor = ts.actor_params["params"]["MLP_0"]["Dense_0"]["kernel"]
     first_critic = ts.critic_params["params"]["VmapCritic_0"]["MLP_0"]["Dense_0"]["kernel"]
@@ -332,7 +332,7 @@ def test_dict_observations_and_nan_stop(tmp_path):
     train = td3.make_train(config, env=NaNRewardEnv(nan_from=20), episode_length=40, log_fn=logger)
     with pytest.raises(Exception, match=r"Training diverged: the critic loss became NaN/Inf by "
                                         r"update 24 \(env step 192\)"):
-        jax.block_until_ready(jax.jit(train)(jax.random.PRNGKey(0)))
+        jax.block_until_ready(jax.jit(train)(0))
     lines = (tmp_path / "metrics.csv").read_text().splitlines()
     assert lines[0] == ",".join(td3.METRIC_FIELDS) and len(lines) == 1 + 3
 
@@ -363,11 +363,22 @@ def test_learns_pendulum_far_better_than_random():
     env = GymnaxPendulum()
     random_return = random_policy_return(env)
     train = td3.make_train(compose(PENDULUM), env=env, episode_length=env.episode_length)
-    _, metrics = jax.jit(train)(jax.random.PRNGKey(0))
+    _, metrics = jax.jit(train)(0)
     returns = np.asarray(metrics["eval_return"])[:, 0]
     assert random_return < -1000
     # a clear margin: better than random by over half of the gap to the best possible (0)
     assert returns[-1] > 0.5 * random_return, (returns, random_return)
+
+
+def test_seed_i_of_a_vmapped_run_is_the_run_labelled_seed_plus_i():
+    env = GymnaxPendulum()
+    config = compose(PENDULUM + ["alg.total_timesteps=2048", "num_evals=2", "num_seeds=2"])
+    train = jax.jit(td3.make_train(config, env=env, episode_length=env.episode_length))
+    (_, m3), (_, m4) = train(3), train(4)
+    for key in m3:  # train(3)'s second seed (labelled 4) is train(4)'s first
+        np.testing.assert_allclose(np.asarray(m3[key])[:, 1], np.asarray(m4[key])[:, 0],
+                                   rtol=1e-5, atol=1e-6, err_msg=key)
+    assert not np.allclose(np.asarray(m3["critic_loss"])[:, 0], np.asarray(m4["critic_loss"])[:, 0])
 
 
 @pytest.mark.slow
