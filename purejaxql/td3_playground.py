@@ -459,6 +459,11 @@ def polyak(target, online, tau: float):
     return jax.tree.map(lambda t, o: (1.0 - tau) * t + tau * o, target, online)
 
 
+def delayed_polyak(target, online, tau: float, now):
+    """polyak(target, online, tau) where `now` is true, else target unchanged."""
+    return jax.tree.map(lambda t, p: jnp.where(now, p, t), target, polyak(target, online, tau))
+
+
 def critic_loss(critic, params, critic_obs, action, target):
     """Squared error of every critic to the same targets, averaged over the batch and summed
     over critics (FastTD3 sums its two critics' losses)."""
@@ -615,7 +620,8 @@ def make_train(config: dict, env=None, episode_length=None, log_fn: Callable | N
 
         actor_now = (step + 1) % pf == 0  # same for all seeds: a real branch, not a select
         actor_params, actor_opt, a_loss = jax.lax.cond(actor_now, update_actor, keep_actor, None)
-        target_actor = (polyak(ts.target_actor_params, actor_params, alg["tau"])
+        # TD3's target actor moves only when the actor does (the delayed policy update)
+        target_actor = (delayed_polyak(ts.target_actor_params, actor_params, alg["tau"], actor_now)
                         if alg["target_actor"] else actor_params)
         ts = ts._replace(actor_params=actor_params, critic_params=critic_params,
                          target_actor_params=target_actor,

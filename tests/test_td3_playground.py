@@ -146,6 +146,14 @@ def test_polyak_average():
     np.testing.assert_allclose(td3.polyak(target, online, 1.0)["a"], online["a"])
 
 
+def test_delayed_polyak_moves_the_target_only_on_actor_steps():
+    rng = np.random.default_rng(1)
+    target, online = ({"a": rng.normal(size=(3, 2)).astype(np.float32)} for _ in range(2))
+    np.testing.assert_allclose(td3.delayed_polyak(target, online, 0.1, True)["a"],
+                               0.9 * target["a"] + 0.1 * online["a"], rtol=1e-6)
+    np.testing.assert_array_equal(td3.delayed_polyak(target, online, 0.1, False)["a"], target["a"])
+
+
 def test_clipped_double_q_and_exploration_scales():
     q = jnp.array([[1.0, -2.0], [3.0, -1.0]])
     np.testing.assert_allclose(td3.ensemble_value(q, True), [1.0, -2.0])
@@ -372,7 +380,9 @@ def test_learns_pendulum_far_better_than_random():
 
 def test_seed_i_of_a_vmapped_run_is_the_run_labelled_seed_plus_i():
     env = GymnaxPendulum()
-    config = compose(PENDULUM + ["alg.total_timesteps=2048", "num_evals=2", "num_seeds=2"])
+    # (with alg.target_actor=true, so that its delayed Polyak target actor runs end to end too)
+    config = compose(PENDULUM + ["alg.total_timesteps=2048", "num_evals=2", "num_seeds=2",
+                                 "alg.target_actor=true"])
     train = jax.jit(td3.make_train(config, env=env, episode_length=env.episode_length))
     (_, m3), (_, m4) = train(3), train(4)
     for key in m3:  # train(3)'s second seed (labelled 4) is train(4)'s first
