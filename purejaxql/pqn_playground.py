@@ -1230,14 +1230,14 @@ def record_video(run_dir: Path, seed=None, frames=None, width=640, height=480, c
     venv = trainer.vec_env(1)
     frames = int(frames or venv.episode_length)
 
-    def step(state, _):
-        state, out = venv.step(state, trainer.policy(actor_params, stats, venv.obs(state)))
-        return state, (state.inner, out.terminated | out.truncated)
+    def step(state, _):  # the env's own step, without VecEnv's auto-reset: the last frame stays
+        inner = venv._step(state.inner, trainer.policy(actor_params, stats, venv.obs(state)))
+        return state._replace(inner=inner), (inner, inner.done.astype(bool))
 
     start = jax.jit(venv.reset)(jax.random.PRNGKey(seed))
     _, (inner, done) = jax.jit(lambda s: jax.lax.scan(step, s, None, frames - 1))(start)
     done = np.asarray(done[:, 0])
-    steps = int(np.argmax(done)) if done.any() else frames - 1  # the rest is a new episode
+    steps = int(np.argmax(done)) + 1 if done.any() else frames - 1  # up to the terminal frame
 
     def one(x):  # drop the env axis where there is one (not on MuJoCo Warp's shared buffers)
         return x[0] if x.ndim and x.shape[0] == 1 else x

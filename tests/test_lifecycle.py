@@ -12,7 +12,7 @@ import jax
 import numpy as np
 import pytest
 from conftest import ROOT, SMALL, compose
-from envs import GymnaxPendulum
+from envs import CounterEnv, GymnaxPendulum
 
 from purejaxql import pqn_playground as pqn
 
@@ -237,3 +237,25 @@ def test_video_of_a_dm_control_run(tmp_path):
     assert out.returncode == 0, out.stdout + out.stderr
     video = mediapy.read_video(str(tmp_path / "video_seed0.mp4"))
     assert video.shape == (6, 64, 96, 3) and video.std() > 1  # 6 frames of a real picture
+
+
+class DrawnCounter(CounterEnv):
+    """CounterEnv ending at t = 4, with a renderer that records the states it is given."""
+    dt = 0.05
+
+    def __init__(self):
+        super().__init__(terminate_at=4)
+        self.drawn = []
+
+    def render(self, trajectory, height, width, camera=None):
+        self.drawn.append([float(s.data["t"]) for s in trajectory])
+        return [np.full((height, width, 3), 50 * i, np.uint8) for i in range(len(trajectory))]
+
+
+def test_video_of_an_episode_that_terminates_ends_on_its_terminal_frame(tmp_path):
+    env = DrawnCounter()
+    config = compose(overrides=SMALL + ["alg.total_timesteps=256", "num_evals=1"])
+    pqn.run(config, tmp_path, env=env, episode_length=20)
+    pqn.record_video(tmp_path, frames=10, width=16, height=16, env=env, episode_length=20)
+    assert env.drawn == [[0.0, 1.0, 2.0, 3.0, 4.0]]  # reset, steps 1-4 (4 terminates), not step 5
+    assert (tmp_path / "video_seed0.mp4").stat().st_size > 0
