@@ -6,9 +6,13 @@
 # On the GPU machine: call 1 carries [".epa"]: mkdir -p /root/stage && cp .epa/*.whl /root/stage/
 #                     call 2 carries [".whl", ".wpx"]: cp .whl/*.whl .wpx/*.whl /root/stage/ &&
 #   pip install --no-index --no-deps --target /tmp/site /root/stage/*.whl && cp -r .wpx/slim/envpool_assets /tmp/site/
+# For pqn_atari.py alone, one call is enough: after ../shared/device/prepare_wheels.sh, this script
+# also fills .atx/ (54 MB: envpool, its dependencies, hydra, the slim assets); carry [".atx"] and
+#   pip install --no-index --no-deps --target /tmp/site .atx/*.whl && cp -r .atx/slim/envpool_assets /tmp/site/
 set -euo pipefail
 PY=${PYTHON:-python}
 site=$($PY -c "import envpool, os; print(os.path.dirname(os.path.dirname(envpool.__file__)))")
+for d in .epa .wpx .atx; do grep -qx "/$d/" .git/info/exclude 2>/dev/null || echo "/$d/" >> .git/info/exclude; done
 rm -rf .epa .wpx && mkdir -p .epa .wpx/slim/envpool_assets
 pip download -q --no-deps --python-version 3.12 --only-binary=:all: --platform manylinux_2_28_x86_64 \
   -d .epa envpool==1.2.5
@@ -21,3 +25,7 @@ cp -r "$site/envpool_assets/atari" .wpx/slim/envpool_assets/
 meta=.wpx/slim/envpool_assets/mujoco/myosuite/assets/metadata
 mkdir -p $meta && cp "$site"/envpool_assets_mujoco_large/mujoco/myosuite/assets/metadata/*.json $meta/
 du -sh .epa .wpx
+if ls .whl/hydra_core-*.whl > /dev/null 2>&1; then
+  rm -rf .atx && mkdir -p .atx && cp .epa/*.whl .wpx/*.whl .whl/hydra_core-* .whl/omegaconf-* .whl/antlr4* .atx/ \
+    && cp -r .wpx/slim .atx/ && du -sh .atx
+fi
