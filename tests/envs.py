@@ -4,6 +4,7 @@ reset(rng) -> State, step(State, action) -> State, with State = mujoco_playgroun
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from mujoco_playground._src.mjx_env import State
 
 
@@ -87,3 +88,44 @@ class NaNRewardEnv(CounterEnv):
     def step(self, state, action):
         nxt = super().step(state, action)
         return nxt.replace(reward=jnp.where(nxt.data["t"] >= self.nan_from, jnp.nan, nxt.reward))
+
+
+def pole_mass_randomizer(model, rng):
+    """A toy domain randomiser with Playground's signature: scale the last body's (CartPole's
+    pole's) mass by U(0.5, 2), one draw per key."""
+    scale = jax.vmap(lambda k: jax.random.uniform(k, minval=0.5, maxval=2.0))(rng)
+    mass = jax.vmap(lambda s: model.body_mass.at[-1].multiply(s))(scale)
+    in_axes = jax.tree.map(lambda x: None, model).tree_replace({"body_mass": 0})
+    return model.tree_replace({"body_mass": mass}), in_axes
+
+
+def randomised_model_keys(module, config, monkeypatch):
+    """The per-env model keys that `module` (pqn_playground or td3_playground) gives its
+    randomised training envs: module.make_train(config) with pole_mass_randomizer standing in for
+    the task's randomiser, recording the key of the VecEnv built with it."""
+    load = module.load_playground
+    monkeypatch.setattr(module, "load_playground",
+                        lambda *a: load(*a)[:2] + (pole_mass_randomizer,))
+    built = []
+
+    class Recorded(module.VecEnv):
+        def __init__(self, *args, **kwargs):
+            super().__init__(*args, **kwargs)
+            built.append(kwargs)
+
+    monkeypatch.setattr(module, "VecEnv", Recorded)
+    module.make_train(config)
+    (rng,) = [k["rng"] for k in built if k.get("randomizer") is pole_mass_randomizer]
+    return jax.random.split(rng, config["alg"]["num_envs"])
+
+
+def key_set(keys) -> set:
+    """A batch of PRNG keys as a set of tuples (to test keys for overlap)."""
+    return {tuple(x) for x in np.asarray(jax.random.key_data(keys))}
+
+
+def training_keys(module, config):
+    """Every key the seeds of `config` train from: PRNGKey(seed + i) and the keys it splits into
+    for as many envs as there are (split(k, n)[i] does not depend on n)."""
+    seeds = module.seed_keys(config["seed"], config["num_seeds"])
+    return jnp.concatenate([seeds] + [jax.random.split(k, config["alg"]["num_envs"]) for k in seeds])

@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 from conftest import ROOT, compose
 from references import random_episode_ends, reference_targets
-from envs import CounterEnv, DictPointMass, GymnaxPendulum, NaNRewardEnv
+from envs import (CounterEnv, DictPointMass, GymnaxPendulum, NaNRewardEnv, key_set,
+                  pole_mass_randomizer, randomised_model_keys, training_keys)
 
 from purejaxql import pqn_playground as pqn
 
@@ -168,35 +169,13 @@ def test_dict_observations_feed_actor_state_and_critic_privileged_state(small_co
     assert np.all(np.isfinite(np.asarray(metrics["critic_loss"])))
 
 
-def pole_mass_randomizer(model, rng):
-    """A toy domain randomiser: scale the pole's mass by U(0.5, 2), one draw per key."""
-    scale = jax.vmap(lambda k: jax.random.uniform(k, minval=0.5, maxval=2.0))(rng)
-    mass = jax.vmap(lambda s: model.body_mass.at[-1].multiply(s))(scale)
-    in_axes = jax.tree.map(lambda x: None, model).tree_replace({"body_mass": 0})
-    return model.tree_replace({"body_mass": mass}), in_axes
-
-
 def test_randomised_models_do_not_reuse_the_training_keys(small_config, monkeypatch):
-    """make_trainer's randomised training envs: env i's model key must not be seed i's training
-    key (both once came from splitting PRNGKey(seed); split(k, n)[i] does not depend on n)."""
-    load = pqn.load_playground
-    monkeypatch.setattr(pqn, "load_playground",
-                        lambda *a: load(*a)[:2] + (pole_mass_randomizer,))
-    built = []
-
-    class Recorded(pqn.VecEnv):
-        def __init__(self, *args, **kwargs):
-            super().__init__(*args, **kwargs)
-            built.append(self)
-
-    monkeypatch.setattr(pqn, "VecEnv", Recorded)
-    config = small_config("env=CartpoleBalance", "env.impl=jax", "seed=3")
-    pqn.make_trainer(config)
-    (train_env,) = [v for v in built if v.randomizer is not None]
-    keys = lambda k: {tuple(x) for x in np.asarray(jax.random.key_data(k))}  # noqa: E731
-    seed_keys = keys(jax.random.split(jax.random.PRNGKey(3), config["alg"]["num_envs"]))
-    assert len(keys(train_env.model_keys)) == config["alg"]["num_envs"]
-    assert not keys(train_env.model_keys) & seed_keys
+    """make_trainer's randomised training envs: no env's model key may be a key the seeds train
+    from (they once were: both came from splitting PRNGKey(seed))."""
+    config = small_config("env=CartpoleBalance", "env.impl=jax", "seed=3", "num_seeds=2")
+    model_keys = key_set(randomised_model_keys(pqn, config, monkeypatch))
+    assert len(model_keys) == config["alg"]["num_envs"]
+    assert not model_keys & key_set(training_keys(pqn, config))
 
 
 def test_domain_randomisation_path_gives_each_env_its_own_model(small_config):

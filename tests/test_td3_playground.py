@@ -8,7 +8,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from envs import CounterEnv, DictPointMass, GymnaxPendulum, NaNRewardEnv
+from envs import (CounterEnv, DictPointMass, GymnaxPendulum, NaNRewardEnv, key_set,
+                  randomised_model_keys, training_keys)
 
 from purejaxql import compare
 from purejaxql import td3_playground as td3
@@ -216,30 +217,12 @@ def test_vec_env_keeps_the_final_observation_at_time_limits():
 
 
 def test_randomised_models_do_not_reuse_the_training_keys(monkeypatch):
-    """make_train's randomised training envs: env i's model key must not be the training key
-    that PRNGKey(seed) splits into (split(k, n)[i] does not depend on n)."""
-    def pole_mass(model, rng):  # a toy domain randomiser
-        scale = jax.vmap(lambda k: jax.random.uniform(k, minval=0.5, maxval=2.0))(rng)
-        mass = jax.vmap(lambda s: model.body_mass.at[-1].multiply(s))(scale)
-        return (model.tree_replace({"body_mass": mass}),
-                jax.tree.map(lambda x: None, model).tree_replace({"body_mass": 0}))
-
-    load = td3.load_playground
-    monkeypatch.setattr(td3, "load_playground", lambda *a: load(*a)[:2] + (pole_mass,))
-    built = []
-
-    class Recorded(td3.VecEnv):  # VecEnv splits `rng` into the envs' model keys
-        def __init__(self, *args, **kwargs):
-            super().__init__(*args, **kwargs)
-            built.append(kwargs)
-
-    monkeypatch.setattr(td3, "VecEnv", Recorded)
-    config = small("env=CartpoleBalance", "env.impl=jax", "seed=3")
-    td3.make_train(config)
-    (rng,) = [k["rng"] for k in built if k.get("randomizer") is pole_mass]
-    keys = lambda k: {tuple(x) for x in np.asarray(jax.random.key_data(k))}  # noqa: E731
-    n = config["alg"]["num_envs"]
-    assert not keys(jax.random.split(rng, n)) & keys(jax.random.split(jax.random.PRNGKey(3), n))
+    """make_train's randomised training envs: no env's model key may be a key the seeds train
+    from (they once were: both came from splitting PRNGKey(seed))."""
+    config = small("env=CartpoleBalance", "env.impl=jax", "seed=3", "num_seeds=2")
+    model_keys = key_set(randomised_model_keys(td3, config, monkeypatch))
+    assert len(model_keys) == config["alg"]["num_envs"]
+    assert not model_keys & key_set(training_keys(td3, config))
 
 
 def test_every_task_composes_with_the_td3_preset_of_its_domain():
