@@ -58,7 +58,7 @@ def main():
         jax.config.update("jax_default_matmul_precision", config["matmul_precision"])
         t = time.time()
         _, metrics = jax.block_until_ready(jax.jit(pqn.make_train(config, env, episode_length))(
-            jax.random.PRNGKey(config["seed"])))
+            config["seed"]))
         final = np.asarray(metrics["eval_return"])[-1]
         rows.append(dict(bootstrap=bootstrap, truncation=truncation, mean=float(final.mean()),
                          std=float(final.std()), per_seed=final.round(1).tolist(),

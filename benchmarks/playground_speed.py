@@ -63,10 +63,10 @@ def end_to_end(task, impl, updates, num_seeds, precision, overrides=()):
     alg["total_timesteps"] = updates * alg["num_envs"] * alg["num_steps"]
     with jax.default_matmul_precision(precision):
         t = time.time()
-        train = jax.jit(pqn.make_train(config)).lower(jax.random.PRNGKey(0)).compile()
+        train = jax.jit(pqn.make_train(config)).lower(0).compile()
         compile_s = time.time() - t
         t = time.time()
-        _, metrics = jax.block_until_ready(train(jax.random.PRNGKey(0)))
+        _, metrics = jax.block_until_ready(train(0))
         dt = time.time() - t
     return dict(task=task, impl=impl, num_envs=alg["num_envs"], num_seeds=num_seeds,
                 updates=updates, precision=precision,
