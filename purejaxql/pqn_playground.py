@@ -316,6 +316,7 @@ class EnvState(NamedTuple):
     steps: jax.Array  # steps taken in the current episode
     ep_return: jax.Array  # undiscounted return of the current episode
     rng: jax.Array
+    model_keys: Any = None  # with a domain randomiser: each env's randomised-model key
 
 
 class Step(NamedTuple):
@@ -338,44 +339,44 @@ def critic_input(obs: dict) -> jax.Array:
     return obs.get("critic", obs["actor"])
 
 
-def randomizer_key(seed: int) -> jax.Array:
-    """The domain randomiser's key: its own stream, apart from the seeds' training keys
-    (PRNGKey(seed + i), see seed_keys) and what they are split into."""
-    return jax.random.fold_in(jax.random.PRNGKey(seed), 0x5EED)
+def randomizer_key(seed_key: jax.Array) -> jax.Array:
+    """A seed's domain-randomiser key: its own stream, apart from the seed's training key
+    (PRNGKey(seed + i), see seed_keys) and what that is split into. Each seed of a run thus
+    trains on its own randomised models."""
+    return jax.random.fold_in(seed_key, 0x5EED)
 
 
 class VecEnv:
     """Batched reset/step over `num_envs` copies of a Playground-style env (reset(rng) and
     step(state, action), states with .obs/.reward/.done/.data). Resets go to a cached start
     state per env, as Playground's own training wrapper does, or to a fresh one if full_reset.
-    With `split` (data-parallel), this device's part of `split.total` envs."""
+    With `split` (data-parallel), this device's part of `split.total` envs. With a domain
+    `randomizer`, every env has its own randomised model, drawn from the key given to reset
+    and kept in the EnvState (model_keys)."""
 
     def __init__(self, env, num_envs, episode_length, actor_key="state",
-                 critic_key="privileged_state", randomizer=None, rng=None, full_reset=False,
+                 critic_key="privileged_state", randomizer=None, full_reset=False,
                  split: EnvSplit | None = None):
         self.split = split or EnvSplit(num_envs)
         self.env, self.num_envs, self.episode_length = env, self.split.size, episode_length
         self.keys, self.full_reset = (actor_key, critic_key), full_reset
         self.randomizer = randomizer
-        if randomizer is not None:  # one randomised model per env of the global batch
-            self.model_keys = jax.random.split(rng, self.split.total)
 
-    def _vmapped(self):
+    def _vmapped(self, model_keys):
         """Batched reset and step; with a randomiser, over this device's randomised models
         (built where they are used, so that each device builds only its own)."""
         if self.randomizer is None:
             return jax.vmap(self.env.reset), jax.vmap(self.env.step)
         from mujoco_playground._src.wrapper import BraxDomainRandomizationVmapWrapper
 
-        keys = self.split.local(self.model_keys)
-        dr_env = BraxDomainRandomizationVmapWrapper(self.env, partial(self.randomizer, rng=keys))
+        dr_env = BraxDomainRandomizationVmapWrapper(self.env, partial(self.randomizer, rng=model_keys))
         return dr_env.reset, dr_env.step
 
-    def _reset(self, keys):
-        return self._vmapped()[0](keys)
+    def _reset(self, keys, model_keys):
+        return self._vmapped(model_keys)[0](keys)
 
     def _step(self, state, action):
-        return self._vmapped()[1](state, action)
+        return self._vmapped(state.model_keys)[1](state.inner, action)
 
     def env_keys(self, rng):  # one key per env of the global batch, this device's slice
         return self.split.local(jax.random.split(rng, self.split.total))
@@ -383,14 +384,18 @@ class VecEnv:
     def obs(self, state: EnvState) -> dict:
         return split_obs(state.inner.obs, *self.keys)
 
-    def reset(self, rng) -> EnvState:
+    def reset(self, rng, model_rng=None) -> EnvState:
+        """Start every env; `model_rng` (needed with a randomiser) draws the envs' models."""
+        if (self.randomizer is None) != (model_rng is None):
+            raise ValueError("VecEnv.reset takes model_rng exactly when the env has a randomizer")
+        model_keys = None if model_rng is None else self.env_keys(model_rng)
         rng, key = jax.random.split(rng)
-        inner = self._reset(self.env_keys(key))
+        inner = self._reset(self.env_keys(key), model_keys)
         zeros = jnp.zeros(self.num_envs)
-        return EnvState(inner, inner, zeros.astype(jnp.int32), zeros, rng)
+        return EnvState(inner, inner, zeros.astype(jnp.int32), zeros, rng, model_keys)
 
     def step(self, state: EnvState, action) -> tuple[EnvState, Step]:
-        nxt = self._step(state.inner, action)
+        nxt = self._step(state, action)
         steps = state.steps + 1
         terminated = nxt.done.astype(bool)
         truncated = (steps >= self.episode_length) & ~terminated
@@ -399,7 +404,7 @@ class VecEnv:
         rng = state.rng
         if self.full_reset:
             rng, key = jax.random.split(rng)
-            restart = self._reset(self.env_keys(key))
+            restart = self._reset(self.env_keys(key), state.model_keys)
         else:  # like Playground: reset physics and observation, keep the env's info
             restart = state.first.replace(info=nxt.info, metrics=nxt.metrics)
 
@@ -410,7 +415,7 @@ class VecEnv:
 
         inner = jax.tree.map(where_done, restart, nxt)
         new_state = EnvState(inner, state.first, jnp.where(done, 0, steps),
-                             jnp.where(done, 0.0, ep_return), rng)
+                             jnp.where(done, 0.0, ep_return), rng, state.model_keys)
         out = Step(split_obs(inner.obs, *self.keys), split_obs(nxt.obs, *self.keys),
                    nxt.reward, terminated, truncated, jnp.where(done, ep_return, 0.0))
         return new_state, out
@@ -584,8 +589,7 @@ def make_trainer(config: dict, env=None, episode_length=None, log_fn: Callable |
     eval_split = EnvSplit(alg["num_eval_envs"] // n_split, n_split)
     local_batch = sizes["batch"] // n_split
     train_env = VecEnv(env, num_envs, episode_length, *obs_keys, randomizer=randomizer,
-                       rng=randomizer_key(config["seed"]), full_reset=env_cfg["full_reset"],
-                       split=split)
+                       full_reset=env_cfg["full_reset"], split=split)
 
     def across_devices(x, op=jax.lax.pmean):  # data-parallel: combine the devices' envs
         return op(x, AXIS) if split_envs else x
@@ -625,9 +629,9 @@ def make_trainer(config: dict, env=None, episode_length=None, log_fn: Callable |
         noise = split.local(jax.random.normal(rng, tuple(shape)), env_axis)
         return jnp.clip(det_action + sigma * action_scale * noise, low, high)
 
-    def init_seed(rng) -> TrainState:
-        rng, k_actor, k_critic, k_env = jax.random.split(rng, 4)
-        env_state = train_env.reset(k_env)
+    def init_seed(seed_key) -> TrainState:
+        rng, k_actor, k_critic, k_env = jax.random.split(seed_key, 4)
+        env_state = train_env.reset(k_env, None if randomizer is None else randomizer_key(seed_key))
         obs = jax.tree.map(lambda x: x[0], train_env.obs(env_state))
         actor_params = actor.init(k_actor, obs["actor"])
         critic_params = critic.init(k_critic, critic_input(obs), jnp.zeros(action_dim))
@@ -761,10 +765,13 @@ def make_trainer(config: dict, env=None, episode_length=None, log_fn: Callable |
     # (running returns, env-state leaves with an env axis; not e.g. MuJoCo Warp's shared
     # buffers), split along their env axis. Seeds-parallel: every array split along its seeds.
     if split_envs:
-        shapes = jax.eval_shape(vec_env(num_envs).reset, jax.random.PRNGKey(0))  # one seed's
+        key = jax.random.PRNGKey(0)
+        shapes = jax.eval_shape(  # one seed's
+            VecEnv(env, num_envs, episode_length, randomizer=randomizer).reset, key,
+            None if randomizer is None else key)
         per_env = lambda x: P(None, AXIS) if x.ndim and x.shape[0] == num_envs else P()
         env_spec = EnvState(jax.tree.map(per_env, shapes.inner), jax.tree.map(per_env, shapes.first),
-                            P(None, AXIS), P(None, AXIS), P())
+                            P(None, AXIS), P(None, AXIS), P(), jax.tree.map(per_env, shapes.model_keys))
         ts_spec = TrainState(P(), P(), P(), P(), P(), P(), P(None, AXIS), env_spec, P(), P())
         seed_spec = metric_spec = P()
     else:
@@ -1231,7 +1238,7 @@ def record_video(run_dir: Path, seed=None, frames=None, width=640, height=480, c
     frames = int(frames or venv.episode_length)
 
     def step(state, _):  # the env's own step, without VecEnv's auto-reset: the last frame stays
-        inner = venv._step(state.inner, trainer.policy(actor_params, stats, venv.obs(state)))
+        inner = venv._step(state, trainer.policy(actor_params, stats, venv.obs(state)))
         return state._replace(inner=inner), (inner, inner.done.astype(bool))
 
     start = jax.jit(venv.reset)(jax.random.PRNGKey(seed))

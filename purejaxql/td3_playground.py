@@ -300,6 +300,7 @@ class EnvState(NamedTuple):
     steps: jax.Array  # steps taken in the current episode
     ep_return: jax.Array  # undiscounted return of the current episode
     rng: jax.Array
+    model_keys: Any = None  # with a domain randomiser: each env's randomised-model key
 
 
 class Step(NamedTuple):
@@ -322,41 +323,53 @@ def critic_input(obs: dict) -> jax.Array:
     return obs.get("critic", obs["actor"])
 
 
-def randomizer_key(seed: int) -> jax.Array:
-    """The domain randomiser's key: its own stream, apart from the seeds' training keys
-    (PRNGKey(seed + i), see seed_keys) and what they are split into."""
-    return jax.random.fold_in(jax.random.PRNGKey(seed), 0x5EED)
+def randomizer_key(seed_key: jax.Array) -> jax.Array:
+    """A seed's domain-randomiser key: its own stream, apart from the seed's training key
+    (PRNGKey(seed + i), see seed_keys) and what that is split into. Each seed of a run thus
+    trains on its own randomised models."""
+    return jax.random.fold_in(seed_key, 0x5EED)
 
 
 class VecEnv:
     """Batched reset/step over `num_envs` copies of a Playground-style env (reset(rng) and
     step(state, action), states with .obs/.reward/.done/.data). Resets go to a cached start
-    state per env, as Playground's own training wrapper does, or to a fresh one if full_reset."""
+    state per env, as Playground's own training wrapper does, or to a fresh one if full_reset.
+    With a domain `randomizer`, every env has its own randomised model, drawn from the key given
+    to reset and kept in the EnvState (model_keys)."""
 
     def __init__(self, env, num_envs, episode_length, actor_key="state",
-                 critic_key="privileged_state", randomizer=None, rng=None, full_reset=False):
+                 critic_key="privileged_state", randomizer=None, full_reset=False):
         self.env, self.num_envs, self.episode_length = env, num_envs, episode_length
         self.keys, self.full_reset = (actor_key, critic_key), full_reset
-        if randomizer is None:
-            self._reset, self._step = jax.vmap(env.reset), jax.vmap(env.step)
-        else:
-            from mujoco_playground._src.wrapper import BraxDomainRandomizationVmapWrapper
+        self.randomizer = randomizer
 
-            keys = jax.random.split(rng, num_envs)
-            dr_env = BraxDomainRandomizationVmapWrapper(env, partial(randomizer, rng=keys))
-            self._reset, self._step = dr_env.reset, dr_env.step
+    def _vmapped(self, model_keys):
+        """Batched reset and step; with a randomiser, over the envs' randomised models."""
+        if self.randomizer is None:
+            return jax.vmap(self.env.reset), jax.vmap(self.env.step)
+        from mujoco_playground._src.wrapper import BraxDomainRandomizationVmapWrapper
+
+        dr_env = BraxDomainRandomizationVmapWrapper(self.env, partial(self.randomizer, rng=model_keys))
+        return dr_env.reset, dr_env.step
+
+    def _reset(self, keys, model_keys):
+        return self._vmapped(model_keys)[0](keys)
 
     def obs(self, state: EnvState) -> dict:
         return split_obs(state.inner.obs, *self.keys)
 
-    def reset(self, rng) -> EnvState:
+    def reset(self, rng, model_rng=None) -> EnvState:
+        """Start every env; `model_rng` (needed with a randomiser) draws the envs' models."""
+        if (self.randomizer is None) != (model_rng is None):
+            raise ValueError("VecEnv.reset takes model_rng exactly when the env has a randomizer")
+        model_keys = None if model_rng is None else jax.random.split(model_rng, self.num_envs)
         rng, key = jax.random.split(rng)
-        inner = self._reset(jax.random.split(key, self.num_envs))
+        inner = self._reset(jax.random.split(key, self.num_envs), model_keys)
         zeros = jnp.zeros(self.num_envs)
-        return EnvState(inner, inner, zeros.astype(jnp.int32), zeros, rng)
+        return EnvState(inner, inner, zeros.astype(jnp.int32), zeros, rng, model_keys)
 
     def step(self, state: EnvState, action) -> tuple[EnvState, Step]:
-        nxt = self._step(state.inner, action)
+        nxt = self._vmapped(state.model_keys)[1](state.inner, action)
         steps = state.steps + 1
         terminated = nxt.done.astype(bool)
         truncated = (steps >= self.episode_length) & ~terminated
@@ -365,7 +378,7 @@ class VecEnv:
         rng = state.rng
         if self.full_reset:
             rng, key = jax.random.split(rng)
-            restart = self._reset(jax.random.split(key, self.num_envs))
+            restart = self._reset(jax.random.split(key, self.num_envs), state.model_keys)
         else:  # like Playground: reset physics and observation, keep the env's info
             restart = state.first.replace(info=nxt.info, metrics=nxt.metrics)
 
@@ -376,7 +389,7 @@ class VecEnv:
 
         inner = jax.tree.map(where_done, restart, nxt)
         new_state = EnvState(inner, state.first, jnp.where(done, 0, steps),
-                             jnp.where(done, 0.0, ep_return), rng)
+                             jnp.where(done, 0.0, ep_return), rng, state.model_keys)
         out = Step(split_obs(inner.obs, *self.keys), split_obs(nxt.obs, *self.keys),
                    nxt.reward, terminated, truncated, jnp.where(done, ep_return, 0.0))
         return new_state, out
@@ -547,7 +560,7 @@ def make_train(config: dict, env=None, episode_length=None, log_fn: Callable | N
     action_scale = (high - low) / 2.0
     action_dim = env.action_size
     train_env = VecEnv(env, num_envs, episode_length, *obs_keys, randomizer=randomizer,
-                       rng=randomizer_key(config["seed"]), full_reset=env_cfg["full_reset"])
+                       full_reset=env_cfg["full_reset"])
     eval_env = VecEnv(env, alg["num_eval_envs"], episode_length, *obs_keys)
     buffer = make_buffer(num_envs, alg["buffer_size"], alg["batch_size"], alg["n_steps"])
 
@@ -575,9 +588,9 @@ def make_train(config: dict, env=None, episode_length=None, log_fn: Callable | N
     def policy(params, stats, obs):
         return actor.apply(params, norm_obs(stats, obs)["actor"])
 
-    def init(rng) -> TrainState:
-        rng, k_actor, k_critic, k_env, k_noise = jax.random.split(rng, 5)
-        env_state = train_env.reset(k_env)
+    def init(seed_key) -> TrainState:
+        rng, k_actor, k_critic, k_env, k_noise = jax.random.split(seed_key, 5)
+        env_state = train_env.reset(k_env, None if randomizer is None else randomizer_key(seed_key))
         obs = jax.tree.map(lambda x: x[0], train_env.obs(env_state))
         actor_params = actor.init(k_actor, obs["actor"])
         critic_params = critic.init(k_critic, critic_input(obs), jnp.zeros(action_dim))
@@ -714,8 +727,11 @@ def make_train(config: dict, env=None, episode_length=None, log_fn: Callable | N
         )
         return ts, metrics
 
+    def init_all(seed) -> TrainState:  # the initial TrainState of every seed
+        return jax.vmap(init)(seed_keys(seed, config["num_seeds"]))
+
     def train(seed):
-        ts = jax.vmap(init)(seed_keys(seed, config["num_seeds"]))
+        ts = init_all(seed)
 
         def chunk(ts, i):
             ts, metrics = jax.vmap(run_chunk, in_axes=(0, None))(ts, i)
@@ -725,6 +741,7 @@ def make_train(config: dict, env=None, episode_length=None, log_fn: Callable | N
 
         return jax.lax.scan(chunk, ts, jnp.arange(sizes["num_chunks"]))
 
+    train.init = init_all  # for tests: what train starts from
     return train
 
 

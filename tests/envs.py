@@ -100,23 +100,17 @@ def pole_mass_randomizer(model, rng):
 
 
 def randomised_model_keys(module, config, monkeypatch):
-    """The per-env model keys that `module` (pqn_playground or td3_playground) gives its
-    randomised training envs: module.make_train(config) with pole_mass_randomizer standing in for
-    the task's randomiser, recording the key of the VecEnv built with it."""
+    """The model keys [seeds, envs] that `module` (pqn_playground or td3_playground) gives its
+    randomised training envs: the initial TrainState of make_train(config), with
+    pole_mass_randomizer standing in for the task's randomiser."""
     load = module.load_playground
     monkeypatch.setattr(module, "load_playground",
                         lambda *a: load(*a)[:2] + (pole_mass_randomizer,))
-    built = []
-
-    class Recorded(module.VecEnv):
-        def __init__(self, *args, **kwargs):
-            super().__init__(*args, **kwargs)
-            built.append(kwargs)
-
-    monkeypatch.setattr(module, "VecEnv", Recorded)
-    module.make_train(config)
-    (rng,) = [k["rng"] for k in built if k.get("randomizer") is pole_mass_randomizer]
-    return jax.random.split(rng, config["alg"]["num_envs"])
+    if hasattr(module, "make_trainer"):
+        init = module.make_trainer(config).init
+    else:
+        init = module.make_train(config).init
+    return jax.jit(init)(config["seed"]).env_state.model_keys
 
 
 def key_set(keys) -> set:

@@ -169,13 +169,18 @@ def test_dict_observations_feed_actor_state_and_critic_privileged_state(small_co
     assert np.all(np.isfinite(np.asarray(metrics["critic_loss"])))
 
 
-def test_randomised_models_do_not_reuse_the_training_keys(small_config, monkeypatch):
-    """make_trainer's randomised training envs: no env's model key may be a key the seeds train
-    from (they once were: both came from splitting PRNGKey(seed))."""
+def test_randomised_models_are_each_seeds_own_and_do_not_reuse_the_training_keys(small_config, monkeypatch):
+    """make_train's randomised training envs: every env of every seed has its own model key, seed
+    i's are those of the run labelled seed+i, and none is a key the seeds train from (they once
+    were; and all seeds of a run once shared one set of models, keyed by the base seed)."""
     config = small_config("env=CartpoleBalance", "env.impl=jax", "seed=3", "num_seeds=2")
-    model_keys = key_set(randomised_model_keys(pqn, config, monkeypatch))
-    assert len(model_keys) == config["alg"]["num_envs"]
-    assert not model_keys & key_set(training_keys(pqn, config))
+    keys = randomised_model_keys(pqn, config, monkeypatch)
+    num_envs = config["alg"]["num_envs"]
+    assert keys.shape[:2] == (2, num_envs)
+    assert len(key_set(keys.reshape(2 * num_envs, -1))) == 2 * num_envs
+    assert not key_set(keys.reshape(2 * num_envs, -1)) & key_set(training_keys(pqn, config))
+    single = small_config("env=CartpoleBalance", "env.impl=jax", "seed=4", "num_seeds=1")
+    np.testing.assert_array_equal(randomised_model_keys(pqn, single, monkeypatch)[0], keys[1])
 
 
 def test_domain_randomisation_path_gives_each_env_its_own_model(small_config):
@@ -186,8 +191,8 @@ def test_domain_randomisation_path_gives_each_env_its_own_model(small_config):
     cfg.impl = "jax"
     env = registry.load("CartpoleBalance", config=cfg)
 
-    venv = pqn.VecEnv(env, 4, 1000, randomizer=pole_mass_randomizer, rng=jax.random.PRNGKey(0))
-    state = jax.jit(venv.reset)(jax.random.PRNGKey(1))
+    venv = pqn.VecEnv(env, 4, 1000, randomizer=pole_mass_randomizer)
+    state = jax.jit(venv.reset)(jax.random.PRNGKey(1), jax.random.PRNGKey(0))
     step = jax.jit(venv.step)
     for _ in range(20):
         state, out = step(state, jnp.ones((4, 1)))

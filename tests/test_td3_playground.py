@@ -216,13 +216,18 @@ def test_vec_env_keeps_the_final_observation_at_time_limits():
 # ---------------------------------------------------------------------------------------------
 
 
-def test_randomised_models_do_not_reuse_the_training_keys(monkeypatch):
-    """make_train's randomised training envs: no env's model key may be a key the seeds train
-    from (they once were: both came from splitting PRNGKey(seed))."""
+def test_randomised_models_are_each_seeds_own_and_do_not_reuse_the_training_keys(monkeypatch):
+    """make_train's randomised training envs: every env of every seed has its own model key, seed
+    i's are those of the run labelled seed+i, and none is a key the seeds train from (they once
+    were; and all seeds of a run once shared one set of models, keyed by the base seed)."""
     config = small("env=CartpoleBalance", "env.impl=jax", "seed=3", "num_seeds=2")
-    model_keys = key_set(randomised_model_keys(td3, config, monkeypatch))
-    assert len(model_keys) == config["alg"]["num_envs"]
-    assert not model_keys & key_set(training_keys(td3, config))
+    keys = randomised_model_keys(td3, config, monkeypatch)
+    num_envs = config["alg"]["num_envs"]
+    assert keys.shape[:2] == (2, num_envs)
+    assert len(key_set(keys.reshape(2 * num_envs, -1))) == 2 * num_envs
+    assert not key_set(keys.reshape(2 * num_envs, -1)) & key_set(training_keys(td3, config))
+    single = small("env=CartpoleBalance", "env.impl=jax", "seed=4", "num_seeds=1")
+    np.testing.assert_array_equal(randomised_model_keys(td3, single, monkeypatch)[0], keys[1])
 
 
 def test_every_task_composes_with_the_td3_preset_of_its_domain():
