@@ -22,9 +22,9 @@ def minatar_config(*overrides):
     return config
 
 
-def run_on_devices(script, runs, tmp_path, devices=4):
+def run_on_devices(script, runs, tmp_path, devices=4, init_only=False):
     spec, out = tmp_path / "spec.json", tmp_path / "out.npz"
-    spec.write_text(json.dumps({"script": script, "runs": runs}))
+    spec.write_text(json.dumps({"script": script, "runs": runs, "init_only": init_only}))
     env = dict(os.environ, XLA_FLAGS=f"--xla_force_host_platform_device_count={devices}",
                JAX_PLATFORMS="cpu", PYTHONPATH=str(ROOT))
     proc = subprocess.run([sys.executable, str(WORKER), str(spec), str(out)], env=env,
@@ -157,6 +157,20 @@ def test_playground_seeds_over_devices_match_one_device(playground_runs):
         np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-5)
     np.testing.assert_allclose(playground_runs["seeds4/metric/eval_return"],
                                playground_runs["seeds1/metric/eval_return"], rtol=1e-5, atol=1e-3)
+
+
+def test_playground_data_parallel_domain_randomisation_splits_the_same_models_over_devices(tmp_path):
+    """A randomised task (CartpoleBalance with a toy pole-mass randomiser) initialised on 4
+    devices: the devices together hold the same per-env models and start states as on one."""
+    tiny = ["env=CartpoleBalance", "env.impl=jax", "alg.num_envs=8", "alg.num_steps=2",
+            "alg.num_minibatches=1", "alg.num_eval_envs=4", "alg.total_timesteps=16", "num_seeds=2"]
+    runs = {"data4": playground_config(*tiny, "parallel.num_devices=4"),
+            "data1": playground_config(*tiny, "parallel.num_devices=1")}
+    out = run_on_devices("pqn_playground", runs, tmp_path, init_only=True)
+    assert out["data4/model_keys"].shape[:2] == (2, 8)
+    np.testing.assert_array_equal(out["data4/model_keys"], out["data1/model_keys"])
+    np.testing.assert_allclose(out["data4/obs"], out["data1/obs"], rtol=1e-6, atol=1e-6)
+    assert not np.array_equal(out["data4/model_keys"][0], out["data4/model_keys"][1])
 
 
 def test_playground_parallel_sizes_are_checked_before_compiling():
