@@ -1,0 +1,73 @@
+"""Smoke runs of the benchmark scripts with tiny settings on CPU, so that a change to a training
+script's API breaks here rather than on the GPU machine (where a session's minutes are few).
+Deselected by default (a few minutes); run before a GPU session with `pytest -m benchmarks`."""
+
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+from conftest import ROOT
+
+pytestmark = pytest.mark.benchmarks
+
+
+def run(*args, timeout=900, env=None):
+    result = subprocess.run([*args], cwd=ROOT, capture_output=True, text=True, timeout=timeout,
+                            env=dict(os.environ, PYTHONUNBUFFERED="1", **(env or {})))
+    assert result.returncode == 0, (result.stdout[-2000:], result.stderr[-3000:])
+    return result.stdout
+
+
+def test_ablate_targets_on_pendulum(tmp_path):
+    out = tmp_path / "ablate.json"
+    stdout = run(sys.executable, "benchmarks/ablate_targets.py", "--pendulum", "--seeds", "2",
+                 "--out", str(out), "alg.num_envs=16", "alg.num_steps=8", "alg.num_minibatches=2",
+                 "alg.total_timesteps=512", "num_evals=2")
+    rows = json.loads(out.read_text())
+    assert [(r["bootstrap"], r["truncation"]) for r in rows] == [
+        ("greedy", "bootstrap"), ("executed", "bootstrap"), ("greedy", "terminal"),
+        ("executed", "terminal")]
+    assert all(len(r["per_seed"]) == 2 and r["mean"] == r["mean"] for r in rows)
+    assert "| greedy | bootstrap |" in stdout
+
+
+def test_playground_speed_raw_and_end_to_end(tmp_path):
+    out = tmp_path / "bench.json"
+    run(sys.executable, "benchmarks/playground_speed.py", "--tasks", "CartpoleBalance",
+        "--impls", "jax", "--num-envs", "4", "--steps", "3", "--e2e-updates", "1",
+        "--e2e-overrides", "alg.num_envs=8", "alg.num_steps=2", "alg.num_minibatches=1",
+        "alg.num_eval_envs=4", "alg.actor_hidden=[16]", "alg.critic_hidden=[16]",
+        "--out", str(out))
+    result = json.loads(out.read_text())
+    (raw,) = result["raw"]
+    assert "error" not in raw and raw["steps_per_s"] > 0
+    (e2e,) = result["e2e"]
+    assert e2e["steps_per_s"] > 0 and result["e2e_impl"] == ["jax"]
+
+
+def test_atari_backends():
+    stdout = run(sys.executable, "benchmarks/atari_backends.py", "--envs", "2", "--steps", "5",
+                 "--threads", "1")
+    assert "envpool" in stdout and "ale" in stdout
+
+
+def test_simplified_speed_minatar_pair(tmp_path):
+    out = tmp_path / "pair.json"
+    run(sys.executable, "benchmarks/simplified_speed.py", "--pairs", "minatar", "--out", str(out),
+        "--extra", "alg.total_timesteps=16384", "alg.num_envs=16", "alg.num_steps=8",
+        "alg.num_minibatches=2", "alg.num_eval_envs=8", "num_evals=3")
+    pair = json.loads(out.read_text())["pairs"]["minatar"]
+    assert pair["full"]["steps_per_s"] > 0 and pair["simplified"]["steps_per_s"] > 0, pair
+    assert pair["speedup"] > 0
+
+
+def test_minatar_baselines_runs_every_algorithm_and_reports(tmp_path):
+    stdout = run("bash", "benchmarks/minatar_baselines.sh", str(tmp_path / "out"),
+                 "alg.num_envs=8", "alg.num_steps=4", "num_evals=2",  # DQN learns from step 5000
+                 env=dict(GAMES="Breakout-MinAtar", SEEDS="1", STEPS="8192", PYTHON=sys.executable))
+    for alg in ("pqn_minatar", "dqn_minatar", "ppo_minatar"):
+        assert (tmp_path / "out" / alg / "Breakout-MinAtar" / "summary.json").exists(), stdout
+    assert (tmp_path / "out" / "report" / "report.md").exists()
+    assert "exited with status" not in stdout
