@@ -99,6 +99,26 @@ def pole_mass_randomizer(model, rng):
     return model.tree_replace({"body_mass": mass}), in_axes
 
 
+def randomised_rollout(module, steps=20):
+    """`rollout(model_seed)`: the last observations of 4 CartpoleBalance envs of module.VecEnv
+    with pole_mass_randomizer, after `steps` equal actions from the same start states; only the
+    key that draws the envs' models (VecEnv.reset's model_rng) changes between calls."""
+    from mujoco_playground import registry
+
+    cfg = registry.get_default_config("CartpoleBalance")
+    cfg.impl = "jax"
+    venv = module.VecEnv(registry.load("CartpoleBalance", config=cfg), 4, 1000,
+                         randomizer=pole_mass_randomizer)
+    reset, step = jax.jit(venv.reset), jax.jit(venv.step)
+
+    def rollout(model_seed):
+        state = reset(jax.random.PRNGKey(1), jax.random.PRNGKey(model_seed))
+        for _ in range(steps):
+            state, out = step(state, jnp.ones((4, 1)))
+        return np.asarray(out.next_obs["actor"])
+    return rollout
+
+
 def randomised_model_keys(module, config, monkeypatch):
     """The model keys [seeds, envs] that `module` (pqn_playground or td3_playground) gives its
     randomised training envs: the initial TrainState of make_train(config), with

@@ -50,7 +50,7 @@ def test_playground_speed_raw_and_end_to_end(tmp_path):
 def test_atari_backends():
     stdout = run(sys.executable, "benchmarks/atari_backends.py", "--envs", "2", "--steps", "5",
                  "--threads", "1")
-    assert "envpool" in stdout and "ale" in stdout
+    assert any(line.startswith("| 2 | ") for line in stdout.splitlines()), stdout  # a measured row
 
 
 def test_simplified_speed_minatar_pair(tmp_path):

@@ -11,7 +11,7 @@ import pytest
 from conftest import ROOT, compose
 from references import random_episode_ends, reference_targets
 from envs import (CounterEnv, DictPointMass, GymnaxPendulum, NaNRewardEnv, key_set,
-                  pole_mass_randomizer, randomised_model_keys, training_keys)
+                  pole_mass_randomizer, randomised_model_keys, randomised_rollout, training_keys)
 
 from purejaxql import pqn_playground as pqn
 
@@ -183,22 +183,15 @@ def test_randomised_models_are_each_seeds_own_and_do_not_reuse_the_training_keys
     np.testing.assert_array_equal(randomised_model_keys(pqn, single, monkeypatch)[0], keys[1])
 
 
-def test_domain_randomisation_path_gives_each_env_its_own_model(small_config):
-    """Playground's DR wrapper, fed a toy randomiser (pole mass) on a DM Control task."""
-    from mujoco_playground import registry
-
-    cfg = registry.get_default_config("CartpoleBalance")
-    cfg.impl = "jax"
-    env = registry.load("CartpoleBalance", config=cfg)
-
-    venv = pqn.VecEnv(env, 4, 1000, randomizer=pole_mass_randomizer)
-    state = jax.jit(venv.reset)(jax.random.PRNGKey(1), jax.random.PRNGKey(0))
-    step = jax.jit(venv.step)
-    for _ in range(20):
-        state, out = step(state, jnp.ones((4, 1)))
-    x = np.asarray(out.next_obs["actor"])
-    assert x.shape[0] == 4 and np.isfinite(x).all()
-    assert np.ptp(x[:, 0]) > 1e-4  # same start, same actions, different masses -> different states
+def test_domain_randomisation_steps_the_models_drawn_from_the_reset_model_key():
+    """Playground's DR wrapper, fed a toy randomiser (pole mass) on a DM Control task: the same
+    start states and actions give the same states under the same model key, other states under
+    another one (so the step uses the models of the keys in the EnvState)."""
+    rollout = randomised_rollout(pqn)
+    a, b = rollout(0), rollout(5)
+    assert a.shape[0] == 4 and np.isfinite(a).all() and np.isfinite(b).all()
+    np.testing.assert_array_equal(a, rollout(0))
+    assert np.abs(a - b).max() > 1e-4
 
 
 # ---------------------------------------------------------------------------------------------
@@ -352,10 +345,14 @@ def test_seed_i_of_a_vmapped_run_starts_as_the_single_run_labelled_seed_plus_i()
 
 
 @pytest.mark.slow
-def test_dm_control_cartpole_run_writes_the_run_directory(small_config, tmp_path):
+def test_dm_control_cartpole_run_writes_the_run_directory(small_config, tmp_path, monkeypatch):
+    """CartpoleBalance trained end to end, with a toy domain randomiser (pole mass) standing in
+    for the task's, so that training with randomised models runs too."""
     config = small_config("env=CartpoleBalance", "env.impl=jax", "alg.total_timesteps=512",
                           "num_evals=2", "num_seeds=2")
     config["alg"]["total_timesteps"] = int(config["alg"]["total_timesteps"])
+    load = pqn.load_playground
+    monkeypatch.setattr(pqn, "load_playground", lambda *a: load(*a)[:2] + (pole_mass_randomizer,))
     summary = pqn.run(config, tmp_path)
     assert {p.name for p in tmp_path.iterdir()} >= {"config.yaml", "metrics.csv", "summary.json",
                                                    "params_seed0.safetensors", "params_seed1.safetensors"}

@@ -9,7 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 from envs import (CounterEnv, DictPointMass, GymnaxPendulum, NaNRewardEnv, key_set,
-                  randomised_model_keys, training_keys)
+                  pole_mass_randomizer, randomised_model_keys, randomised_rollout, training_keys)
 
 from purejaxql import compare
 from purejaxql import td3_playground as td3
@@ -230,6 +230,16 @@ def test_randomised_models_are_each_seeds_own_and_do_not_reuse_the_training_keys
     np.testing.assert_array_equal(randomised_model_keys(td3, single, monkeypatch)[0], keys[1])
 
 
+def test_domain_randomisation_steps_the_models_drawn_from_the_reset_model_key():
+    """As for pqn_playground: same start states, actions and model key give the same states;
+    another model key gives other states."""
+    rollout = randomised_rollout(td3)
+    a, b = rollout(0), rollout(5)
+    assert np.isfinite(a).all() and np.isfinite(b).all()
+    np.testing.assert_array_equal(a, rollout(0))
+    assert np.abs(a - b).max() > 1e-4
+
+
 def test_every_task_composes_with_the_td3_preset_of_its_domain():
     """The shared task files select this script's presets; their PQN per-task values are the
     only differences (gamma for six tasks, plus an unused lam for the two Panda pick tasks)."""
@@ -380,9 +390,14 @@ def test_seed_i_of_a_vmapped_run_is_the_run_labelled_seed_plus_i():
 
 
 @pytest.mark.slow
-def test_dm_control_cartpole_run_directory_is_read_by_compare_as_its_own_algorithm(tmp_path):
+def test_dm_control_cartpole_run_directory_is_read_by_compare_as_its_own_algorithm(tmp_path,
+                                                                                   monkeypatch):
+    """(Trained with a toy domain randomiser, pole mass, standing in for the task's, so that
+    training with randomised models runs too.)"""
     config = small("env=CartpoleBalance", "env.impl=jax", "alg.total_timesteps=64",
                    "num_evals=2", "num_seeds=2")
+    load = td3.load_playground
+    monkeypatch.setattr(td3, "load_playground", lambda *a: load(*a)[:2] + (pole_mass_randomizer,))
     td3_dir = tmp_path / "td3_out"
     summary = td3.run(config, td3_dir)
     assert {p.name for p in td3_dir.iterdir()} >= {"config.yaml", "metrics.csv", "summary.json",
