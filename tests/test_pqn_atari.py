@@ -157,10 +157,12 @@ def test_envpool_ignores_the_action_of_the_step_after_done(name, kwargs):
         return [o[0].copy() for o in out], [bool(o[2][0] or o[3][0]) for o in out]
 
     n = envpool.make_spec(name, **kwargs).action_space.n
-    actions = np.random.default_rng().integers(0, n, 300)
+    # seeded: with unseeded actions the first episode end could fall in the last few steps,
+    # leaving the control span below too short to change anything (a flaky failure in CI)
+    actions = np.random.default_rng(0).integers(0, n, 300)
     obs, done = rollout(actions)
     ends = np.flatnonzero(done[:-3])[:3]
-    assert len(ends)
+    assert len(ends) and ends[0] + 30 <= len(actions)
     changed = actions.copy()
     changed[ends + 1] = (changed[ends + 1] + 1) % n
     obs_changed, _ = rollout(changed)
