@@ -133,6 +133,30 @@ def randomised_model_keys(module, config, monkeypatch):
     return jax.jit(init)(config["seed"]).env_state.model_keys
 
 
+def check_randomised_model_keys(module, make_config, monkeypatch):
+    """module's randomised training envs: every env of every seed has its own model key, seed i's
+    are those of the run labelled seed+i, and none is a key the seeds train from."""
+    config = make_config("env=CartpoleBalance", "env.impl=jax", "seed=3", "num_seeds=2")
+    keys = randomised_model_keys(module, config, monkeypatch)
+    num_envs = config["alg"]["num_envs"]
+    assert keys.shape[:2] == (2, num_envs)
+    flat = key_set(keys.reshape(2 * num_envs, -1))
+    assert len(flat) == 2 * num_envs
+    assert not flat & key_set(training_keys(module, config))
+    single = make_config("env=CartpoleBalance", "env.impl=jax", "seed=4", "num_seeds=1")
+    np.testing.assert_array_equal(randomised_model_keys(module, single, monkeypatch)[0], keys[1])
+
+
+def check_randomised_rollout(module):
+    """module.VecEnv with a randomiser steps the models of the reset's model key: the same key
+    gives identical states, another key other states."""
+    rollout = randomised_rollout(module)
+    a, b = rollout(0), rollout(5)
+    assert a.shape[0] == 4 and np.isfinite(a).all() and np.isfinite(b).all()
+    np.testing.assert_array_equal(a, rollout(0))
+    assert np.abs(a - b).max() > 1e-4
+
+
 def key_set(keys) -> set:
     """A batch of PRNG keys as a set of tuples (to test keys for overlap)."""
     return {tuple(x) for x in np.asarray(jax.random.key_data(keys))}

@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 from conftest import ROOT, compose
 from references import random_episode_ends, reference_targets
-from envs import (CounterEnv, DictPointMass, GymnaxPendulum, NaNRewardEnv, key_set,
-                  pole_mass_randomizer, randomised_model_keys, randomised_rollout, training_keys)
+from envs import (CounterEnv, DictPointMass, GymnaxPendulum, NaNRewardEnv,
+                  pole_mass_randomizer, check_randomised_model_keys, check_randomised_rollout)
 
 from purejaxql import pqn_playground as pqn
 
@@ -173,25 +173,14 @@ def test_randomised_models_are_each_seeds_own_and_do_not_reuse_the_training_keys
     """make_train's randomised training envs: every env of every seed has its own model key, seed
     i's are those of the run labelled seed+i, and none is a key the seeds train from (they once
     were; and all seeds of a run once shared one set of models, keyed by the base seed)."""
-    config = small_config("env=CartpoleBalance", "env.impl=jax", "seed=3", "num_seeds=2")
-    keys = randomised_model_keys(pqn, config, monkeypatch)
-    num_envs = config["alg"]["num_envs"]
-    assert keys.shape[:2] == (2, num_envs)
-    assert len(key_set(keys.reshape(2 * num_envs, -1))) == 2 * num_envs
-    assert not key_set(keys.reshape(2 * num_envs, -1)) & key_set(training_keys(pqn, config))
-    single = small_config("env=CartpoleBalance", "env.impl=jax", "seed=4", "num_seeds=1")
-    np.testing.assert_array_equal(randomised_model_keys(pqn, single, monkeypatch)[0], keys[1])
+    check_randomised_model_keys(pqn, small_config, monkeypatch)
 
 
 def test_domain_randomisation_steps_the_models_drawn_from_the_reset_model_key():
     """Playground's DR wrapper, fed a toy randomiser (pole mass) on a DM Control task: the same
     start states and actions give the same states under the same model key, other states under
     another one (so the step uses the models of the keys in the EnvState)."""
-    rollout = randomised_rollout(pqn)
-    a, b = rollout(0), rollout(5)
-    assert a.shape[0] == 4 and np.isfinite(a).all() and np.isfinite(b).all()
-    np.testing.assert_array_equal(a, rollout(0))
-    assert np.abs(a - b).max() > 1e-4
+    check_randomised_rollout(pqn)
 
 
 # ---------------------------------------------------------------------------------------------

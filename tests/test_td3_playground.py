@@ -8,8 +8,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from envs import (CounterEnv, DictPointMass, GymnaxPendulum, NaNRewardEnv, key_set,
-                  pole_mass_randomizer, randomised_model_keys, randomised_rollout, training_keys)
+from envs import (CounterEnv, DictPointMass, GymnaxPendulum, NaNRewardEnv,
+                  pole_mass_randomizer, check_randomised_model_keys, check_randomised_rollout)
 
 from purejaxql import compare
 from purejaxql import td3_playground as td3
@@ -220,24 +220,13 @@ def test_randomised_models_are_each_seeds_own_and_do_not_reuse_the_training_keys
     """make_train's randomised training envs: every env of every seed has its own model key, seed
     i's are those of the run labelled seed+i, and none is a key the seeds train from (they once
     were; and all seeds of a run once shared one set of models, keyed by the base seed)."""
-    config = small("env=CartpoleBalance", "env.impl=jax", "seed=3", "num_seeds=2")
-    keys = randomised_model_keys(td3, config, monkeypatch)
-    num_envs = config["alg"]["num_envs"]
-    assert keys.shape[:2] == (2, num_envs)
-    assert len(key_set(keys.reshape(2 * num_envs, -1))) == 2 * num_envs
-    assert not key_set(keys.reshape(2 * num_envs, -1)) & key_set(training_keys(td3, config))
-    single = small("env=CartpoleBalance", "env.impl=jax", "seed=4", "num_seeds=1")
-    np.testing.assert_array_equal(randomised_model_keys(td3, single, monkeypatch)[0], keys[1])
+    check_randomised_model_keys(td3, small, monkeypatch)
 
 
 def test_domain_randomisation_steps_the_models_drawn_from_the_reset_model_key():
     """As for pqn_playground: same start states, actions and model key give the same states;
     another model key gives other states."""
-    rollout = randomised_rollout(td3)
-    a, b = rollout(0), rollout(5)
-    assert np.isfinite(a).all() and np.isfinite(b).all()
-    np.testing.assert_array_equal(a, rollout(0))
-    assert np.abs(a - b).max() > 1e-4
+    check_randomised_rollout(td3)
 
 
 def test_every_task_composes_with_the_td3_preset_of_its_domain():
