@@ -370,9 +370,9 @@ def make_env_step(env, config: dict, info: EnvInfo):
     shapes = (jax.ShapeDtypeStruct((n,) + info.obs_shape, info.obs_dtype), vec(jnp.float32),
               vec(jnp.bool_), vec(jnp.bool_), vec(jnp.float32), vec(jnp.bool_))
 
-    def host_step(handle, actions):
+    def host_step(handle, actions):  # owned copies: nothing handed to JAX aliases envpool's memory
         obs, reward, term, trunc, out = env.step(np.asarray(actions))
-        return np.asarray(handle + 1, np.int32), tuple(np.asarray(x, s.dtype) for x, s in zip(
+        return np.asarray(handle + 1, np.int32), tuple(np.array(x, s.dtype) for x, s in zip(
             (obs,) + unpack(reward, term, trunc, out), shapes))
 
     def step(handle, actions):
@@ -505,6 +505,7 @@ class Transition(NamedTuple):
     game_over: jax.Array  # the game (score episode) ended
     game_score: jax.Array  # raw score of the game that ended (0 elsewhere)
     game_clipped: jax.Array  # its clipped-reward return
+    reward_mismatch: jax.Array  # sign(reward) != sign(raw reward): the env returned inconsistent data
 
 
 def schedule_sizes(config: dict) -> dict:
@@ -636,7 +637,8 @@ def make_trainer(config: dict, log_fn: Callable | None = None) -> Trainer:
             game_over = game_end | trunc
             score, clipped, done = score + raw, clipped + reward, term | trunc
             tr = Transition(obs, action, reward, term, done, ~prev_done, q, game_over,
-                            jnp.where(game_over, score, 0.0), jnp.where(game_over, clipped, 0.0))
+                            jnp.where(game_over, score, 0.0), jnp.where(game_over, clipped, 0.0),
+                            jnp.sign(reward) != jnp.sign(raw))
             carry = (handle, next_obs, jnp.where(game_over, 0.0, score),
                      jnp.where(game_over, 0.0, clipped), done)
             return carry, tr
@@ -649,7 +651,8 @@ def make_trainer(config: dict, log_fn: Callable | None = None) -> Trainer:
         traj_s = jax.tree.map(lambda x: x.swapaxes(0, 1), traj)  # [S, T, N, ...]
         ts, m = jax.vmap(learn)(ts, traj_s, last_q, keys[:, 2])
         m.update(games=traj.game_over.sum((0, 2)), score_sum=traj.game_score.sum((0, 2)),
-                 clipped_sum=traj.game_clipped.sum((0, 2)), epsilon=jnp.full(num_seeds, eps))
+                 clipped_sum=traj.game_clipped.sum((0, 2)), epsilon=jnp.full(num_seeds, eps),
+                 reward_mismatch=traj.reward_mismatch.sum((0, 2)))
         return Runner(ts, handle, obs, score, clipped, prev_done, runner.update + 1), m
 
     def finite(tree):
@@ -662,7 +665,7 @@ def make_trainer(config: dict, log_fn: Callable | None = None) -> Trainer:
         metrics.update(
             eval_return=m["score_sum"].sum(0) / games,  # NaN where no game ended
             train_return=m["clipped_sum"].sum(0) / games,
-            episodes=games, epsilon=m["epsilon"][-1],
+            episodes=games, epsilon=m["epsilon"][-1], reward_mismatch=m["reward_mismatch"].sum(0),
             lr=jnp.full(num_seeds, lr(runner.update * alg["num_epochs"] * alg["num_minibatches"])),
             finite_loss=jnp.isfinite(m["loss"]).all(0),
             finite_params=jax.vmap(finite)(runner.ts.params),
@@ -745,6 +748,7 @@ class RunLogger:
         self.path = None if run_dir is None else Path(run_dir) / "metrics.csv"
         self.rows, self.t0 = list(rows or []), None
         self.last_return = float("nan")
+        self.reward_mismatch = 0  # steps whose learning reward and raw reward differ in sign
         for row in self.rows:  # a resumed run's progress line goes on from the last score
             if not math.isnan(row["eval_return"]):
                 self.last_return = row["eval_return"]
@@ -791,6 +795,13 @@ class RunLogger:
             + ("" if math.isnan(hns) else f" (human-normalised {hns:.2f})")
             + f" over {len(seeds)} seed(s) | elapsed {elapsed:.0f}s | ETA {eta:.0f}s"
         )
+        mismatch = int(metrics.get("reward_mismatch", np.zeros(1)).sum())
+        if mismatch:  # clipping keeps the sign: the env interface returned inconsistent data
+            self.reward_mismatch += mismatch
+            self.print(f"Warning: in {mismatch} env steps up to env step {env_steps} the reward "
+                       "learned from and the raw reward differ in sign, so the env interface "
+                       "returned inconsistent data and the scores are unreliable; compare with "
+                       "env_interface=xla or env_backend=ale.")
         for key, name in FINITE_CHECKS:
             bad = np.flatnonzero(~metrics[key].astype(bool))
             if bad.size:
@@ -1046,7 +1057,7 @@ def run(config: dict, run_dir: Path) -> dict:
         compile_seconds=logger.t0 + elapsed - t,
         steps_per_second=env_steps * config["num_seeds"] / wall, env_backend=trainer.info.backend,
         env_interface=env_interface(config, trainer.info.backend),
-        resumed_at_chunk=start if resume else None,
+        reward_mismatch_steps=logger.reward_mismatch, resumed_at_chunk=start if resume else None,
         device=str(jax.devices()[0].device_kind), backend=jax.default_backend())
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=2))
     plot_run(run_dir)

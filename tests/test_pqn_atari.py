@@ -256,6 +256,29 @@ def test_nan_stops_with_the_step_and_quantity_after_saving_metrics(tmp_path):
     assert lines[0].startswith("seed,update,env_steps,wall_time,eval_return") and len(lines) == 2
 
 
+def test_inconsistent_env_rewards_are_reported(tmp_path, monkeypatch, capsys):
+    """A learning reward whose sign differs from the raw reward's (clipping keeps the sign) means
+    the env interface returned inconsistent data: the run warns and counts the steps."""
+    make_env_step = pqn.make_env_step
+
+    def flipped_raw(env, config, info):
+        handle, step = make_env_step(env, config, info)
+
+        def step_flipped(handle, actions):
+            handle, (obs, reward, term, trunc, raw, game_over) = step(handle, actions)
+            return handle, (obs, reward, term, trunc, -raw, game_over)
+        return handle, step_flipped
+
+    config = atari_config("alg.total_timesteps=256", "num_logs=2", env="LunarLander-v3")
+    assert pqn.run(config, tmp_path / "clean")["reward_mismatch_steps"] == 0
+    assert "Warning" not in capsys.readouterr().out
+    monkeypatch.setattr(pqn, "make_env_step", flipped_raw)
+    summary = pqn.run(config, tmp_path / "flipped")
+    out = capsys.readouterr().out
+    assert "differ in sign, so the env interface returned inconsistent data" in out
+    assert summary["reward_mismatch_steps"] > 200  # LunarLander's reward is nonzero almost always
+
+
 # ---------------------------------------------------------------------------------------------
 # Short runs: Pong (CNN), LunarLander (MLP, two seeds), reproducibility, the command line
 # ---------------------------------------------------------------------------------------------
@@ -335,6 +358,7 @@ def test_env_step_interfaces_agree_on_an_atari_game():
     _, reward, term, trunc, raw, game_over = outs["xla"]
     assert term.any() and not np.array_equal(term, game_over)  # lives lost before the game ends
     assert (raw >= reward).all() and raw.max() >= 1  # raw scores, rewards clipped to 1
+    np.testing.assert_array_equal(np.sign(raw), np.sign(reward))  # what the runs check on the fly
 
 
 def test_callback_interface_trains_exactly_as_the_xla_one():
