@@ -53,6 +53,13 @@ def test_atari_backends():
     assert any(line.startswith("| 2 | ") for line in stdout.splitlines()), stdout  # a measured row
 
 
+def test_atari_interface_check():
+    stdout = run(sys.executable, "benchmarks/atari_interface_check.py", "--envs", "4", "--steps",
+                 "300", "--threads", "1", "--interfaces", "xla", "callback")
+    for interface in ("xla", "callback"):  # on CPU both return exactly the envs' own outputs
+        assert f"| {interface} | yes | 0 | " in stdout, stdout
+
+
 def test_simplified_speed_minatar_pair(tmp_path):
     out = tmp_path / "pair.json"
     run(sys.executable, "benchmarks/simplified_speed.py", "--pairs", "minatar", "--out", str(out),
