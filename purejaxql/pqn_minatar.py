@@ -37,6 +37,7 @@ import json
 import os
 import sys
 import time
+import uuid
 from functools import partial
 from pathlib import Path
 from typing import Any, Callable, NamedTuple
@@ -826,9 +827,14 @@ def run(config: dict, run_dir: Path, env=None) -> dict:
         except ImportError as e:
             raise ConfigError("wandb.mode is not 'disabled' but wandb is not installed; "
                               "pip install 'purejaxql[wandb]' or set wandb.mode=disabled.") from e
+        # the run's wandb id is kept in the run directory, so that a resumed run logs on to it
+        id_file = run_dir / "wandb_id.txt"
+        if not id_file.exists():
+            id_file.write_text(uuid.uuid4().hex[:12])
         wandb_run = wandb.init(project=config["wandb"]["project"], entity=config["wandb"]["entity"],
                                mode=config["wandb"]["mode"], config=config, dir=str(run_dir),
-                               name=f"pqn_{config['env']}_s{config['seed']}")
+                               name=f"pqn_{config['env']}_s{config['seed']}",
+                               id=id_file.read_text().strip(), resume="allow")
     trainer = make_trainer(config, env)
     sizes = trainer.sizes
     t = time.time()

@@ -44,6 +44,27 @@ def atari_step_rollout(pqn_atari, config, steps, seed=0):
     return jax.tree.map(np.asarray, roll(jnp.asarray(handle), jax.random.PRNGKey(seed)))
 
 
+class FakeWandb:
+    """Stands in for the wandb module: records every init's arguments and logged steps."""
+
+    def __init__(self):
+        self.inits, self.steps = [], []
+
+    def init(self, **kwargs):
+        self.inits.append(kwargs)
+        fake = self
+
+        class Run:
+            summary = {}
+
+            def log(self, data, step):
+                fake.steps.append(step)
+
+            def finish(self):
+                pass
+        return Run()
+
+
 SMALL = ["alg.num_envs=16", "alg.num_steps=8", "alg.num_minibatches=4", "alg.num_epochs=1",
          "alg.actor_hidden=[32,32]", "alg.critic_hidden=[64,64]", "alg.num_eval_envs=8"]
 

@@ -11,7 +11,7 @@ from types import SimpleNamespace
 import jax
 import numpy as np
 import pytest
-from conftest import ROOT, compose
+from conftest import ROOT, FakeWandb, compose
 
 from purejaxql import compare
 from purejaxql import pqn_atari as pqn
@@ -53,6 +53,7 @@ def resumed(tmp_path_factory):
     """A run that crashed after logging chunk 3 (its last checkpoint after chunk 2), then
     resumed; what each stage left behind."""
     run_dir = tmp_path_factory.mktemp("run")
+    wandb = FakeWandb()  # the crashed and the resumed run log to one wandb run
     log = pqn.RunLogger.__call__
 
     def crash_after_third_chunk(self, chunk, metrics):
@@ -62,8 +63,9 @@ def resumed(tmp_path_factory):
 
     with pytest.MonkeyPatch.context() as m:
         m.setattr(pqn.RunLogger, "__call__", crash_after_third_chunk)
+        m.setitem(sys.modules, "wandb", wandb)
         with pytest.raises(Crash):
-            pqn.run(config(), run_dir)
+            pqn.run(config("wandb.mode=offline"), run_dir)
     crashed = dict(rows=rows_of(run_dir), lines=lines_of(run_dir),
                    checkpoint=tensors(run_dir / pqn.CHECKPOINT),
                    params={s: tensors(run_dir / f"params_seed{s}.safetensors") for s in SEEDS},
@@ -89,9 +91,11 @@ def resumed(tmp_path_factory):
 
     with pytest.MonkeyPatch.context() as m:
         m.setattr(pqn, "load_checkpoint", spy)
-        summary = pqn.run(config("resume=true", "checkpoint_every=1", "env_threads=1"), run_dir)
+        m.setitem(sys.modules, "wandb", wandb)
+        summary = pqn.run(config("resume=true", "checkpoint_every=1", "env_threads=1",
+                                 "wandb.mode=offline"), run_dir)
     return SimpleNamespace(dir=run_dir, crashed=crashed, refusals=refusals, loaded=loaded[0],
-                           summary=summary)
+                           summary=summary, wandb=wandb)
 
 
 def test_crash_leaves_the_last_checkpoint_and_the_rows_logged_after_it(resumed):
@@ -130,6 +134,13 @@ def test_resume_restores_the_saved_state_exactly(resumed):
         name = jax.tree_util.keystr(path)
         assert x.dtype == ckpt[name].dtype, name
         np.testing.assert_array_equal(x, ckpt[name], err_msg=name)
+
+
+def test_resumed_run_logs_on_to_the_same_wandb_run(resumed):
+    first, second = resumed.wandb.inits
+    assert first["id"] == second["id"] == (resumed.dir / "wandb_id.txt").read_text()
+    assert first["resume"] == second["resume"] == "allow"
+    assert resumed.wandb.steps == [64, 128, 192, 192, 256]  # chunk 3 redone after the resume
 
 
 def test_resumed_run_continues_the_counter_and_the_metrics(resumed):

@@ -11,7 +11,7 @@ import sys
 import jax
 import numpy as np
 import pytest
-from conftest import ROOT, SMALL, compose
+from conftest import ROOT, SMALL, FakeWandb, compose
 from envs import CounterEnv, GymnaxPendulum
 
 from purejaxql import pqn_playground as pqn
@@ -99,6 +99,28 @@ def test_resumed_run_continues_the_metrics_and_equals_the_uninterrupted_run(
     for seed in (5, 6):
         p, q = (tensors(d / f"params_seed{seed}.safetensors") for d in (full_run, tmp_path))
         assert p.keys() == q.keys() and all(np.array_equal(p[k], q[k]) for k in p)
+
+
+def test_resumed_run_logs_on_to_the_same_wandb_run(tmp_path, monkeypatch):
+    fake = FakeWandb()
+    monkeypatch.setitem(sys.modules, "wandb", fake)
+    config = compose(overrides=PENDULUM + ["wandb.mode=offline"])
+    log = pqn.RunLogger.__call__
+
+    def crash_after_third_chunk(self, chunk, metrics):
+        log(self, chunk, metrics)
+        if int(chunk) == 2:
+            raise Crash
+
+    with monkeypatch.context() as m:
+        m.setattr(pqn.RunLogger, "__call__", crash_after_third_chunk)
+        with pytest.raises(Crash):
+            pqn.run(config, tmp_path, **ENV)
+    pqn.run(compose(overrides=PENDULUM + ["wandb.mode=offline", "resume=true"]), tmp_path, **ENV)
+    first, second = fake.inits
+    assert first["id"] == second["id"] == (tmp_path / "wandb_id.txt").read_text()
+    assert first["resume"] == second["resume"] == "allow" and len(first["id"]) == 12
+    assert fake.steps == [256, 512, 768, 768, 1024, 1280, 1536]  # chunk 3 is redone after resume
 
 
 def test_resume_without_checkpoint_says_so(tmp_path):

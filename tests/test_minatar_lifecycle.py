@@ -10,7 +10,7 @@ import sys
 import jax
 import numpy as np
 import pytest
-from conftest import ROOT, compose
+from conftest import ROOT, FakeWandb, compose
 
 from purejaxql import compare
 from purejaxql import pqn_minatar as pqn
@@ -55,7 +55,9 @@ def tensors(path):
 
 def test_resumed_run_continues_the_metrics_and_equals_the_uninterrupted_run(
         full_run, tmp_path, monkeypatch):
-    config = config_of()
+    wandb = FakeWandb()  # the crashed and the resumed run log to one wandb run
+    monkeypatch.setitem(sys.modules, "wandb", wandb)
+    config = config_of("wandb.mode=offline")
     log = pqn.RunLogger.__call__
 
     def crash_after_third_chunk(self, chunk, metrics):
@@ -85,8 +87,13 @@ def test_resumed_run_continues_the_metrics_and_equals_the_uninterrupted_run(
                                               r"run's config.yaml but 0.002 now, so resume it with"):
         pqn.run(other, tmp_path)
 
-    resumed = config_of("resume=true", "checkpoint_every=1", "eval.episodes=7")  # free to differ
+    resumed = config_of("resume=true", "checkpoint_every=1", "eval.episodes=7",  # free to differ
+                        "wandb.mode=offline")
     summary = pqn.run(resumed, tmp_path)
+    first, second = wandb.inits
+    assert first["id"] == second["id"] == (tmp_path / "wandb_id.txt").read_text()
+    assert first["resume"] == second["resume"] == "allow"
+    assert wandb.steps == [64, 128, 192, 192, 256, 320, 384]  # chunk 3 redone after the resume
     rows = metrics_without_wall_time(tmp_path)
     assert rows == metrics_without_wall_time(full_run)  # chunk 3 dropped and redone, none missing
     assert [(int(r["seed"]), int(r["update"])) for r in rows] == \
