@@ -19,7 +19,7 @@ import numpy as np
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 from purejaxql import pqn_atari as P  # noqa: E402
 
-NAMES = ("obs", "reward", "terminated", "truncated", "raw reward", "game over")
+NAMES = ("obs (checksums)", "reward", "terminated", "truncated", "raw reward", "game over")
 
 
 def config_for(game, envs, threads, interface, backend):
@@ -35,6 +35,14 @@ def config_for(game, envs, threads, interface, backend):
     return config
 
 
+def checksums(obs, xp):
+    """Two checksums of each env's observation (the frames themselves would take gigabytes): the
+    sum of its pixels and a position-weighted sum, which also catches moved pixels."""
+    flat = obs.reshape(obs.shape[0], -1).astype(xp.int64 if xp is np else xp.int32)
+    weights = (xp.arange(flat.shape[1]) % 127 + 1).astype(flat.dtype)
+    return xp.stack([flat.sum(1), (flat * weights).sum(1)], axis=1)
+
+
 def host_reference(config, info, actions):
     """The same steps from plain Python on a fresh pool with the same env seeds."""
     env = P.make_pool(config, info)
@@ -42,8 +50,9 @@ def host_reference(config, info, actions):
     outs = []
     for a in actions:
         obs, reward, term, trunc, out = env.step(a)
-        outs.append((np.array(obs), np.array(reward, np.float32), np.array(term, bool),
-                     np.array(trunc, bool), np.array(out.get("reward", reward), np.float32),
+        outs.append((checksums(np.asarray(obs), np), np.array(reward, np.float32),
+                     np.array(term, bool), np.array(trunc, bool),
+                     np.array(out.get("reward", reward), np.float32),
                      np.array(out.get("terminated", term), bool)))
     return [np.stack(x) for x in zip(*outs)]
 
@@ -52,8 +61,13 @@ def jitted(config, info, actions):
     env = P.make_pool(config, info)
     handle, step = P.make_env_step(env, config, info)
     env.reset()
-    roll = jax.jit(lambda h, acts: jax.lax.scan(step, h, acts)[1])
-    return [np.asarray(x) for x in roll(jnp.asarray(handle), jnp.asarray(actions))]
+
+    def body(h, acts):
+        h, (obs, *rest) = step(h, acts)
+        return h, (checksums(obs, jnp), *rest)
+    roll = jax.jit(lambda h, acts: jax.lax.scan(body, h, acts)[1])
+    return [np.asarray(x).astype(np.int64) if i == 0 else np.asarray(x)
+            for i, x in enumerate(roll(jnp.asarray(handle), jnp.asarray(actions)))]
 
 
 def main():

@@ -37,8 +37,10 @@ case $cmd in
     ;;
   atari)
     runs=$1; mkdir -p "$runs"
-    python benchmarks/atari_interface_check.py --threads ${ATARI_THREADS:-8} --interfaces callback \
+    python benchmarks/atari_interface_check.py --threads ${ATARI_THREADS:-8} --interfaces callback ale \
       | tee "$runs/interface_check.md"  # the jitted env step must return the envs' own outputs
+    grep -q "| callback | yes | 0 |" "$runs/interface_check.md" \
+      || { echo "The callback interface returned other data than envpool's own: not training."; exit 1; }
     setsid nohup bash -c "
       python benchmarks/simplified_speed.py --pairs atari --out '$runs/bench_simplified_atari.json' > '$runs/pair.log' 2>&1
       for game in ${ATARI_GAMES:-Pong Breakout}; do

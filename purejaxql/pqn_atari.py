@@ -801,8 +801,8 @@ class RunLogger:
             self.reward_mismatch += mismatch
             self.print(f"Warning: in {mismatch} env steps up to env step {env_steps} the reward "
                        "learned from and the raw reward differ in sign, so the env interface "
-                       "returned inconsistent data and the scores are unreliable; compare with "
-                       "env_interface=xla or env_backend=ale.")
+                       "returned inconsistent data and the scores are unreliable; check it with "
+                       "python benchmarks/atari_interface_check.py on this machine.")
         for key, name in FINITE_CHECKS:
             bad = np.flatnonzero(~metrics[key].astype(bool))
             if bad.size:
@@ -1005,7 +1005,7 @@ def run(config: dict, run_dir: Path) -> dict:
                               "pip install 'purejaxql[wandb]' or set wandb.mode=disabled.") from e
         # the run's wandb id is kept in the run directory, so that a resumed run logs on to it
         id_file = run_dir / "wandb_id.txt"
-        if not id_file.exists():
+        if not (resume and id_file.exists()):
             id_file.write_text(uuid.uuid4().hex[:12])
         wandb_run = wandb.init(project=config["wandb"]["project"], entity=config["wandb"]["entity"],
                                mode=config["wandb"]["mode"], config=config, dir=str(run_dir),

@@ -1095,7 +1095,7 @@ def run(config: dict, run_dir: Path, env=None, episode_length=None) -> dict:
                               "pip install 'purejaxql[wandb]' or set wandb.mode=disabled.") from e
         # the run's wandb id is kept in the run directory, so that a resumed run logs on to it
         id_file = run_dir / "wandb_id.txt"
-        if not id_file.exists():
+        if not (resume and id_file.exists()):
             id_file.write_text(uuid.uuid4().hex[:12])
         wandb_run = wandb.init(project=config["wandb"]["project"], entity=config["wandb"]["entity"],
                                mode=config["wandb"]["mode"], config=config, dir=str(run_dir),

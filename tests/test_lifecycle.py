@@ -121,6 +121,11 @@ def test_resumed_run_logs_on_to_the_same_wandb_run(tmp_path, monkeypatch):
     assert first["id"] == second["id"] == (tmp_path / "wandb_id.txt").read_text()
     assert first["resume"] == second["resume"] == "allow" and len(first["id"]) == 12
     assert fake.steps == [256, 512, 768, 768, 1024, 1280, 1536]  # chunk 3 is redone after resume
+    # a fresh run in a directory left with an old id (no checkpoint) starts a wandb run of its own
+    (tmp_path / "fresh").mkdir()
+    (tmp_path / "fresh" / "wandb_id.txt").write_text("oldrun")
+    pqn.run(config, tmp_path / "fresh", **ENV)
+    assert fake.inits[-1]["id"] not in ("oldrun", first["id"])
 
 
 def test_resume_without_checkpoint_says_so(tmp_path):

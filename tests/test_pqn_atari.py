@@ -269,14 +269,16 @@ def test_inconsistent_env_rewards_are_reported(tmp_path, monkeypatch, capsys):
             return handle, (obs, reward, term, trunc, -raw, game_over)
         return handle, step_flipped
 
-    config = atari_config("alg.total_timesteps=256", "num_logs=2", env="LunarLander-v3")
+    config = atari_config("alg.total_timesteps=256", "num_logs=2", "num_seeds=2",
+                          env="LunarLander-v3")
     assert pqn.run(config, tmp_path / "clean")["reward_mismatch_steps"] == 0
     assert "Warning" not in capsys.readouterr().out
     monkeypatch.setattr(pqn, "make_env_step", flipped_raw)
     summary = pqn.run(config, tmp_path / "flipped")
     out = capsys.readouterr().out
-    assert "differ in sign, so the env interface returned inconsistent data" in out
-    assert summary["reward_mismatch_steps"] > 200  # LunarLander's reward is nonzero almost always
+    assert out.count("differ in sign, so the env interface returned inconsistent data") == 2
+    # both seeds' steps counted (2 x 256); LunarLander's reward is nonzero almost always
+    assert 400 < summary["reward_mismatch_steps"] <= 512
 
 
 # ---------------------------------------------------------------------------------------------
