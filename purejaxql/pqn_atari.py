@@ -796,7 +796,7 @@ class RunLogger:
             + ("" if math.isnan(hns) else f" (human-normalised {hns:.2f})")
             + f" over {len(seeds)} seed(s) | elapsed {elapsed:.0f}s | ETA {eta:.0f}s"
         )
-        mismatch = int(metrics.get("reward_mismatch", np.zeros(1)).sum())
+        mismatch = int(metrics["reward_mismatch"].sum())
         if mismatch:  # clipping keeps the sign: the env interface returned inconsistent data
             self.reward_mismatch += mismatch
             self.print(f"Warning: in {mismatch} env steps up to env step {env_steps} the reward "

@@ -37,6 +37,22 @@ class Crash(Exception):
     pass
 
 
+def crash_after_third_chunk(config, run_dir, monkeypatch):
+    """Run `config` until chunk 3 is logged (its rows reach metrics.csv) and crash before the
+    checkpoint that would follow: the last checkpoint is the one after chunk 2."""
+    log = pqn.RunLogger.__call__
+
+    def log_then_crash(self, chunk, metrics):
+        log(self, chunk, metrics)
+        if int(chunk) == 2:
+            raise Crash
+
+    with monkeypatch.context() as m:
+        m.setattr(pqn.RunLogger, "__call__", log_then_crash)
+        with pytest.raises(Crash):
+            pqn.run(config, run_dir, **ENV)
+
+
 def metrics_without_wall_time(run_dir):
     with open(run_dir / "metrics.csv", newline="") as f:
         return [{k: v for k, v in row.items() if k != "wall_time"} for row in csv.DictReader(f)]
@@ -51,17 +67,7 @@ def tensors(path):
 def test_resumed_run_continues_the_metrics_and_equals_the_uninterrupted_run(
         full_run, tmp_path, monkeypatch):
     config = compose(overrides=PENDULUM)
-    log = pqn.RunLogger.__call__
-
-    def crash_after_third_chunk(self, chunk, metrics):
-        log(self, chunk, metrics)  # the rows of chunk 3 reach metrics.csv, no checkpoint follows
-        if int(chunk) == 2:
-            raise Crash
-
-    with monkeypatch.context() as m:
-        m.setattr(pqn.RunLogger, "__call__", crash_after_third_chunk)
-        with pytest.raises(Crash):
-            pqn.run(config, tmp_path, **ENV)
+    crash_after_third_chunk(config, tmp_path, monkeypatch)
     from safetensors import safe_open
 
     with safe_open(str(tmp_path / pqn.CHECKPOINT), "numpy") as f:
@@ -105,17 +111,7 @@ def test_resumed_run_logs_on_to_the_same_wandb_run(tmp_path, monkeypatch):
     fake = FakeWandb()
     monkeypatch.setitem(sys.modules, "wandb", fake)
     config = compose(overrides=PENDULUM + ["wandb.mode=offline"])
-    log = pqn.RunLogger.__call__
-
-    def crash_after_third_chunk(self, chunk, metrics):
-        log(self, chunk, metrics)
-        if int(chunk) == 2:
-            raise Crash
-
-    with monkeypatch.context() as m:
-        m.setattr(pqn.RunLogger, "__call__", crash_after_third_chunk)
-        with pytest.raises(Crash):
-            pqn.run(config, tmp_path, **ENV)
+    crash_after_third_chunk(config, tmp_path, monkeypatch)
     pqn.run(compose(overrides=PENDULUM + ["wandb.mode=offline", "resume=true"]), tmp_path, **ENV)
     first, second = fake.inits
     assert first["id"] == second["id"] == (tmp_path / "wandb_id.txt").read_text()

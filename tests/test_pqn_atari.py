@@ -271,6 +271,8 @@ def test_inconsistent_env_rewards_are_reported(tmp_path, monkeypatch, capsys):
 
     config = atari_config("alg.total_timesteps=256", "num_logs=2", "num_seeds=2",
                           env="LunarLander-v3")
+    # no false alarm (LunarLander has no separate raw reward: raw is the reward itself; that the
+    # Atari interfaces' raw and clipped rewards agree in sign is test_env_step_interfaces_agree)
     assert pqn.run(config, tmp_path / "clean")["reward_mismatch_steps"] == 0
     assert "Warning" not in capsys.readouterr().out
     monkeypatch.setattr(pqn, "make_env_step", flipped_raw)
