@@ -820,8 +820,10 @@ FINITE_CHECKS = [("finite_critic_loss", "critic loss"), ("finite_actor_loss", "a
                  ("finite_actor_params", "actor parameters")]
 CHECKPOINT = "checkpoint.safetensors"
 # Settings that may change when a run is resumed: they do not affect what is trained.
-RESUME_FREE = ("mode", "run_dir", "resume", "checkpoint_every", "eval", "video", "wandb",
-               "env.menagerie_path", "parallel")
+RESUME_FREE = ("mode", "run_dir", "resume", "checkpoint_every", "checkpoint_envs", "eval", "video",
+               "wandb", "env.menagerie_path", "parallel")
+# The TrainState leaves that checkpoint_envs=false leaves out: where each env's episode stands.
+ENV_LEAVES = (".env_state", ".disc_return")
 
 
 def count(n: float) -> str:
@@ -937,25 +939,30 @@ def save_params(ts: TrainState, config: dict, run_dir: Path) -> list[Path]:
 
 
 def save_checkpoint(ts: TrainState, run_dir: Path, chunks_done: int, update: int,
-                    wall_time: float) -> Path:
+                    wall_time: float, envs: bool = True) -> Path:
     """Everything needed to continue exactly: the whole TrainState of all seeds (parameters,
     optimiser states, normaliser statistics, running returns, env states, update counter, RNG),
     one tensor per leaf named by its path, written atomically; where the run stands goes in the
-    file's metadata."""
+    file's metadata. envs=False leaves out the env states (for MJX almost half of the file), so
+    that the file is smaller to move between machines; a run resumed from it starts new episodes."""
     from safetensors.numpy import save_file
 
     leaves, _ = jax.tree_util.tree_flatten_with_path(jax.device_get(ts))
     tensors = {jax.tree_util.keystr(path): np.array(x) for path, x in leaves}
-    meta = dict(chunks_done=chunks_done, update=update, wall_time=wall_time)
+    if not envs:
+        tensors = {k: v for k, v in tensors.items() if not k.startswith(ENV_LEAVES)}
+    meta = dict(chunks_done=chunks_done, update=update, wall_time=wall_time, envs=envs)
     tmp = run_dir / (CHECKPOINT + ".tmp")
     save_file(tensors, str(tmp), metadata={k: json.dumps(v) for k, v in meta.items()})
     os.replace(tmp, run_dir / CHECKPOINT)
     return run_dir / CHECKPOINT
 
 
-def load_checkpoint(run_dir: Path, template) -> tuple[TrainState, dict]:
+def load_checkpoint(run_dir: Path, template, fresh_init: Callable | None = None
+                    ) -> tuple[TrainState, dict]:
     """The TrainState saved by save_checkpoint, in the structure of `template` (e.g. the
-    jax.eval_shape of init), and the checkpoint's metadata."""
+    jax.eval_shape of init), and the checkpoint's metadata. A checkpoint saved without env
+    states takes them from `fresh_init()`, a newly initialised TrainState."""
     from safetensors import safe_open
 
     paths, treedef = jax.tree_util.tree_flatten_with_path(template)
@@ -963,8 +970,18 @@ def load_checkpoint(run_dir: Path, template) -> tuple[TrainState, dict]:
     with safe_open(str(run_dir / CHECKPOINT), framework="numpy") as f:
         meta = {k: json.loads(v) for k, v in f.metadata().items()}
         names = set(f.keys())
+        fresh = {}
+        if not meta.get("envs", True):
+            if fresh_init is None:
+                raise ConfigError(f"The checkpoint in {run_dir} holds no env states and no fresh "
+                                  f"ones were given.")
+            fresh = {jax.tree_util.keystr(p): x
+                     for p, x in jax.tree_util.tree_flatten_with_path(fresh_init())[0]}
         for path, spec in paths:
             name = jax.tree_util.keystr(path)
+            if name in fresh and name.startswith(ENV_LEAVES):
+                leaves.append(fresh[name])
+                continue
             x = f.get_tensor(name) if name in names else None
             if x is None or x.shape != spec.shape or x.dtype != spec.dtype:
                 raise ConfigError(
@@ -1106,11 +1123,14 @@ def run(config: dict, run_dir: Path, env=None, episode_length=None) -> dict:
     jax.config.update("jax_default_matmul_precision", config["matmul_precision"])
     ts, rows, start, elapsed = None, None, 0, 0.0
     if resume:
-        ts, meta = load_checkpoint(run_dir, jax.eval_shape(trainer.init, config["seed"]))
+        ts, meta = load_checkpoint(run_dir, jax.eval_shape(trainer.init, config["seed"]),
+                                   lambda: jax.jit(trainer.init)(config["seed"]))
         rows = truncate_metrics(run_dir / "metrics.csv", meta["update"])
         start, elapsed = meta["chunks_done"], meta["wall_time"]
         print(f"Resuming {run_dir} after chunk {start}/{sizes['num_chunks']} (update "
-              f"{meta['update']}, {count(meta['update'] * sizes['batch'])} env steps).")
+              f"{meta['update']}, {count(meta['update'] * sizes['batch'])} env steps)"
+              + ("." if meta.get("envs", True) else "; the checkpoint holds no env states "
+                 "(checkpoint_envs=false), so every env starts a new episode."))
     logger = RunLogger(config, sizes, run_dir, wandb_run, rows=rows)
     print(f"Compiling ({sizes['num_updates']} updates of {sizes['batch']} env steps, "
           f"{config['num_seeds']} seed(s), {sizes['num_chunks']} evaluations)...")
@@ -1129,7 +1149,7 @@ def run(config: dict, run_dir: Path, env=None, episode_length=None) -> dict:
             if done % every == 0 or done == sizes["num_chunks"]:
                 state = to_host(ts)
                 save_checkpoint(state, run_dir, done, done * sizes["updates_per_chunk"],
-                                time.time() - logger.t0)
+                                time.time() - logger.t0, config.get("checkpoint_envs", True))
                 save_params(state, config, run_dir)
     except FloatingPointError as e:  # divergence, after the metrics so far are written
         raise SystemExit(str(e)) from None

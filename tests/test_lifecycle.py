@@ -107,6 +107,25 @@ def test_resumed_run_continues_the_metrics_and_equals_the_uninterrupted_run(
         assert p.keys() == q.keys() and all(np.array_equal(p[k], q[k]) for k in p)
 
 
+def test_resume_from_a_checkpoint_without_env_states(full_run, tmp_path, monkeypatch):
+    light = PENDULUM + ["checkpoint_envs=false"]
+    crash_after_third_chunk(compose(overrides=light), tmp_path, monkeypatch)
+    saved = tensors(tmp_path / pqn.CHECKPOINT)
+    assert any(".actor_opt" in k for k in saved) and ".rng" in saved
+    assert not any(k.startswith(pqn.ENV_LEAVES) for k in saved)
+    assert len(saved) < len(tensors(full_run / pqn.CHECKPOINT))
+
+    summary = pqn.run(compose(overrides=light + ["resume=true"]), tmp_path, **ENV)
+    rows, full = metrics_without_wall_time(tmp_path), metrics_without_wall_time(full_run)
+    assert [(int(r["seed"]), int(r["update"])) for r in rows] == \
+        [(s, u) for u in range(2, 13, 2) for s in (5, 6)]
+    assert rows[:4] == full[:4]  # the two chunks before the checkpoint: the same run
+    assert rows[4:] != full[4:]  # then the envs started new episodes
+    assert all(np.isfinite(float(r["eval_return"])) for r in rows)
+    assert summary["resumed_at_chunk"] == 2 and summary["env_steps"] == 1536
+    assert tensors(tmp_path / pqn.CHECKPOINT)[".update"].tolist() == [12, 12]
+
+
 def test_resumed_run_logs_on_to_the_same_wandb_run(tmp_path, monkeypatch):
     fake = FakeWandb()
     monkeypatch.setitem(sys.modules, "wandb", fake)

@@ -28,6 +28,8 @@ run_dir: runs/pqn_playground/${env.name}/${now:%Y-%m-%d_%H-%M-%S}_s${seed}  # th
 resume: false               # true: continue the interrupted run in run_dir from its last checkpoint;
                             # resume=<run dir> is short for run_dir=<run dir> resume=true
 checkpoint_every: 1         # evaluation chunks between checkpoints (the last chunk always writes one)
+checkpoint_envs: true       # false: leave the env states out (WalkerRun, 2 seeds: 37 MB instead of 68 MB);
+                            # a run resumed from such a checkpoint starts new episodes in every env
 eval:
   episodes: 100             # mode=eval: episodes of the deterministic policy per seed
 video:
