@@ -723,7 +723,9 @@ def make_train(config: dict, log_fn: Callable | None = None):
 
 ALGORITHM = "pqn_atari"  # summary.json's "algorithm", how purejaxql/compare.py groups runs
 METRIC_FIELDS = ["seed", "update", "env_steps", "wall_time", "eval_return", "train_return",
-                 "human_normalized", "episodes", "loss", "q_mean", "target_mean", "epsilon", "lr"]
+                 "human_normalized", "episodes", "loss", "q_mean", "target_mean", "epsilon", "lr",
+                 "reward_mismatch"]  # steps whose learning and raw rewards differ in sign (0 unless
+                                     # the env interface returned inconsistent data)
 FINITE_CHECKS = [("finite_loss", "loss"), ("finite_params", "Q-network parameters")]
 CHECKPOINT = "checkpoint.safetensors"
 # Settings that may change when a run is resumed: they do not affect what is trained.
@@ -749,7 +751,6 @@ class RunLogger:
         self.path = None if run_dir is None else Path(run_dir) / "metrics.csv"
         self.rows, self.t0 = list(rows or []), None
         self.last_return = float("nan")
-        self.reward_mismatch = 0  # steps whose learning reward and raw reward differ in sign
         for row in self.rows:  # a resumed run's progress line goes on from the last score
             if not math.isnan(row["eval_return"]):
                 self.last_return = row["eval_return"]
@@ -798,7 +799,6 @@ class RunLogger:
         )
         mismatch = int(metrics["reward_mismatch"].sum())
         if mismatch:  # clipping keeps the sign: the env interface returned inconsistent data
-            self.reward_mismatch += mismatch
             self.print(f"Warning: in {mismatch} env steps up to env step {env_steps} the reward "
                        "learned from and the raw reward differ in sign, so the env interface "
                        "returned inconsistent data and the scores are unreliable; check it with "
@@ -1063,7 +1063,8 @@ def run(config: dict, run_dir: Path) -> dict:
         compile_seconds=logger.t0 + elapsed - t,
         steps_per_second=env_steps * config["num_seeds"] / wall, env_backend=trainer.info.backend,
         env_interface=env_interface(config, trainer.info.backend),
-        reward_mismatch_steps=logger.reward_mismatch, resumed_at_chunk=start if resume else None,
+        reward_mismatch_steps=int(sum(r.get("reward_mismatch", 0) for r in logger.rows)),
+        resumed_at_chunk=start if resume else None,
         device=str(jax.devices()[0].device_kind), backend=jax.default_backend())
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=2))
     plot_run(run_dir)

@@ -281,6 +281,9 @@ def test_inconsistent_env_rewards_are_reported(tmp_path, monkeypatch, capsys):
     assert out.count("differ in sign, so the env interface returned inconsistent data") == 2
     # both seeds' steps counted (2 x 256); LunarLander's reward is nonzero almost always
     assert 400 < summary["reward_mismatch_steps"] <= 512
+    rows = pqn.read_metrics(tmp_path / "flipped" / "metrics.csv")  # per seed and chunk
+    assert len(rows) == 4 and all(r["reward_mismatch"] > 0 for r in rows)
+    assert sum(r["reward_mismatch"] for r in rows) == summary["reward_mismatch_steps"]
 
 
 # ---------------------------------------------------------------------------------------------
