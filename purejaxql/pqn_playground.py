@@ -975,14 +975,14 @@ def load_checkpoint(run_dir: Path, template, fresh_init: Callable | None = None
             if fresh_init is None:
                 raise ConfigError(f"The checkpoint in {run_dir} holds no env states and no fresh "
                                   f"ones were given.")
-            fresh = {jax.tree_util.keystr(p): x
-                     for p, x in jax.tree_util.tree_flatten_with_path(fresh_init())[0]}
+            fresh = {jax.tree_util.keystr(p): x  # on the host, placed like the loaded leaves
+                     for p, x in jax.tree_util.tree_flatten_with_path(to_host(fresh_init()))[0]}
         for path, spec in paths:
             name = jax.tree_util.keystr(path)
-            if name in fresh and name.startswith(ENV_LEAVES):
-                leaves.append(fresh[name])
-                continue
-            x = f.get_tensor(name) if name in names else None
+            if name.startswith(ENV_LEAVES) and name in fresh:
+                x = np.asarray(fresh[name])
+            else:
+                x = f.get_tensor(name) if name in names else None
             if x is None or x.shape != spec.shape or x.dtype != spec.dtype:
                 raise ConfigError(
                     f"The checkpoint in {run_dir} does not fit this config and code (state "
