@@ -962,7 +962,10 @@ def truncate_metrics(path: Path, update: int) -> list[dict]:
     if not path.exists():
         raise ConfigError(f"Cannot resume: {path} is missing.")
     header, *lines = path.read_text().splitlines(keepends=True)
-    col = header.strip().split(",").index("update")
+    if header.strip().split(",") != METRIC_FIELDS:
+        raise ConfigError(f"Cannot resume: {path} has other columns than this script writes "
+                          f"(an older version made it), so start a new run.")
+    col = METRIC_FIELDS.index("update")
     kept = [line for line in lines if int(float(line.split(",")[col])) <= update]
     tmp = path.with_suffix(".tmp")
     tmp.write_text(header + "".join(kept))
@@ -1063,7 +1066,7 @@ def run(config: dict, run_dir: Path) -> dict:
         compile_seconds=logger.t0 + elapsed - t,
         steps_per_second=env_steps * config["num_seeds"] / wall, env_backend=trainer.info.backend,
         env_interface=env_interface(config, trainer.info.backend),
-        reward_mismatch_steps=int(sum(r.get("reward_mismatch", 0) for r in logger.rows)),
+        reward_mismatch_steps=int(sum(r["reward_mismatch"] for r in logger.rows)),
         resumed_at_chunk=start if resume else None,
         device=str(jax.devices()[0].device_kind), backend=jax.default_backend())
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=2))

@@ -124,6 +124,16 @@ def test_refusals_in_one_sentence(resumed, tmp_path):
     with pytest.raises(pqn.ConfigError, match=r"^Cannot resume .*: it holds no "
                                               r"checkpoint.safetensors .* without resume=true\.$"):
         pqn.run(config("resume=true"), tmp_path)
+    # a metrics.csv of other columns (an older version of the script) is refused, not appended to
+    import shutil
+
+    old = shutil.copytree(resumed.dir, tmp_path / "old")
+    lines = lines_of(old)
+    (old / "metrics.csv").write_text("".join(line.rsplit(",", 1)[0] + "\n" for line in lines))
+    with pytest.raises(pqn.ConfigError, match=r"^Cannot resume: .*metrics.csv has other columns "
+                                              r"than this script writes .*start a new run\.$"):
+        pqn.run(config("resume=true"), old)
+    assert lines_of(old) == [line.rsplit(",", 1)[0] for line in lines]  # left as it was
 
 
 def test_resume_restores_the_saved_state_exactly(resumed):
