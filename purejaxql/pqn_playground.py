@@ -979,7 +979,7 @@ def load_checkpoint(run_dir: Path, template, fresh_init: Callable | None = None
                      for p, x in jax.tree_util.tree_flatten_with_path(to_host(fresh_init()))[0]}
         for path, spec in paths:
             name = jax.tree_util.keystr(path)
-            if name.startswith(ENV_LEAVES) and name in fresh:
+            if fresh and name.startswith(ENV_LEAVES):
                 x = np.asarray(fresh[name])
             else:
                 x = f.get_tensor(name) if name in names else None
