@@ -109,6 +109,13 @@ def check_env_name(name: str, valid: Sequence[str]) -> None:
         )
 
 
+def task_domain(name: str) -> str:
+    """The domain of Playground task `name`, after checking that the task exists."""
+    domains = playground_domains()
+    check_env_name(name, domains)
+    return domains[name]
+
+
 def check_menagerie(env_name: str, domain: str, menagerie_path) -> None:
     """Locomotion/manipulation assets come from mujoco_menagerie, which Playground would try to
     `git clone` (and fail offline). Point Playground at a local copy or stop with a clear message."""
@@ -302,11 +309,7 @@ def make_train(config: dict, env=None, randomizer=None) -> tuple[Callable, dict]
     its hyperparameters start from Brax's defaults (give ppo.episode_length).
     """
     validate(config)
-    domain = None
-    if env is None:
-        domains = playground_domains()
-        check_env_name(config["env"]["name"], domains)
-        domain = domains[config["env"]["name"]]
+    domain = task_domain(config["env"]["name"]) if env is None else None
     ppo, _, _ = resolve_ppo(config, domain)
     devices = ppo.get("max_devices_per_host") or jax.local_device_count()
     validate_ppo(ppo, min(devices, jax.local_device_count()) * jax.process_count())
@@ -513,11 +516,7 @@ def run(config: dict, run_dir: Path, env=None, randomizer=None) -> dict:
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     validate(config)
-    domain = None
-    if env is None:
-        domains = playground_domains()
-        check_env_name(config["env"]["name"], domains)
-        domain = domains[config["env"]["name"]]
+    domain = task_domain(config["env"]["name"]) if env is None else None
     ppo, source, overridden = resolve_ppo(config, domain)
     config = {**config, "ppo": ppo, "ppo_source": source, "ppo_overridden": overridden}
     train, _ = make_train(config, env, randomizer)
