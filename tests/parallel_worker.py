@@ -6,8 +6,9 @@ process because the device count is fixed when JAX starts:
 IN.json: {"script": "pqn_minatar" | "pqn_playground", "runs": {name: config}}. For each run,
 OUT.npz gets <name>/metric/<key> (metrics [chunks, seeds]), <name>/param/<i> (final parameter
 leaves) and <name>/replicas_equal (1 if every device holds identical parameters). With
-"init_only": true (pqn_playground), each run is only initialised, on its Playground task with a
-toy domain randomiser, and OUT.npz gets <name>/model_keys and <name>/obs (the first observation)."""
+"randomised": true (pqn_playground), each run trains on its own Playground task with a toy
+domain randomiser and 50-step episodes instead of the cheap Pendulum, and OUT.npz also gets <name>/model_keys and
+<name>/obs (each env's model key and its observation at the end)."""
 
 import importlib
 import json
@@ -24,25 +25,23 @@ def main(spec_path, out_path):
     spec = json.loads(Path(spec_path).read_text())
     module = importlib.import_module(f"purejaxql.{spec['script']}")
     out = {"device_count": np.asarray(jax.device_count())}
-    if spec.get("init_only"):
+    randomised = spec.get("randomised", False)
+    if randomised:
         from envs import pole_mass_randomizer
 
-        load = module.load_playground
-        module.load_playground = lambda *a: load(*a)[:2] + (pole_mass_randomizer,)
-        for name, config in spec["runs"].items():
-            ts = jax.jit(module.make_trainer(config).init)(config["seed"])
-            out[f"{name}/model_keys"] = np.asarray(ts.env_state.model_keys)
-            out[f"{name}/obs"] = np.asarray(ts.env_state.inner.obs)
-        np.savez(out_path, **out)
-        return
+        load = module.load_playground  # episodes of 50 steps keep the evaluations cheap
+        module.load_playground = lambda *a: (load(*a)[0], 50, pole_mass_randomizer)
     for name, config in spec["runs"].items():
         kwargs = {}
-        if spec["script"] == "pqn_playground":  # the cheap Pendulum behind Playground's interface
-            from envs import GymnaxPendulum
+        if spec["script"] == "pqn_playground" and not randomised:
+            from envs import GymnaxPendulum  # the cheap Pendulum behind Playground's interface
 
             kwargs = dict(env=GymnaxPendulum(), episode_length=200)
         train = module.make_train(config, **kwargs)
         ts, metrics = jax.jit(train)(config["seed"])
+        if randomised:  # each env's model key (fixed for the run) and its last observation
+            out[f"{name}/model_keys"] = np.asarray(ts.env_state.model_keys)
+            out[f"{name}/obs"] = np.asarray(ts.env_state.inner.obs)
         for key, value in metrics.items():
             out[f"{name}/metric/{key}"] = np.asarray(value)
         if spec["script"] == "pqn_playground":  # both networks and the normaliser statistics

@@ -22,9 +22,9 @@ def minatar_config(*overrides):
     return config
 
 
-def run_on_devices(script, runs, tmp_path, devices=4, init_only=False):
+def run_on_devices(script, runs, tmp_path, devices=4, randomised=False):
     spec, out = tmp_path / "spec.json", tmp_path / "out.npz"
-    spec.write_text(json.dumps({"script": script, "runs": runs, "init_only": init_only}))
+    spec.write_text(json.dumps({"script": script, "runs": runs, "randomised": randomised}))
     env = dict(os.environ, XLA_FLAGS=f"--xla_force_host_platform_device_count={devices}",
                JAX_PLATFORMS="cpu", PYTHONPATH=str(ROOT))
     proc = subprocess.run([sys.executable, str(WORKER), str(spec), str(out)], env=env,
@@ -159,18 +159,26 @@ def test_playground_seeds_over_devices_match_one_device(playground_runs):
                                playground_runs["seeds1/metric/eval_return"], rtol=1e-5, atol=1e-3)
 
 
-def test_playground_data_parallel_domain_randomisation_splits_the_same_models_over_devices(tmp_path):
-    """A randomised task (CartpoleBalance with a toy pole-mass randomiser) initialised on 4
-    devices: the devices together hold the same per-env models and start states as on one."""
+def test_playground_data_parallel_domain_randomisation_matches_one_device(tmp_path):
+    """A randomised task (CartpoleBalance with a toy pole-mass randomiser) on 4 devices: the
+    devices together hold the same per-env models as on one, and one update of training on
+    them ends in the same env states, parameters and metrics as on one device."""
     tiny = ["env=CartpoleBalance", "env.impl=jax", "alg.num_envs=8", "alg.num_steps=2",
             "alg.num_minibatches=1", "alg.num_eval_envs=4", "alg.total_timesteps=16", "num_seeds=2"]
     runs = {"data4": playground_config(*tiny, "parallel.num_devices=4"),
             "data1": playground_config(*tiny, "parallel.num_devices=1")}
-    out = run_on_devices("pqn_playground", runs, tmp_path, init_only=True)
+    out = run_on_devices("pqn_playground", runs, tmp_path, randomised=True)
     assert out["data4/model_keys"].shape[:2] == (2, 8)
     np.testing.assert_array_equal(out["data4/model_keys"], out["data1/model_keys"])
     np.testing.assert_allclose(out["data4/obs"], out["data1/obs"], rtol=1e-6, atol=1e-6)
     assert not np.array_equal(out["data4/model_keys"][0], out["data4/model_keys"][1])
+    assert int(out["data4/num_shards"]) == 4 and int(out["data4/replicas_equal"]) == 1
+    for a, b in zip(params(out, "data4"), params(out, "data1")):
+        np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-5)
+    for key in ("critic_loss", "actor_loss", "eval_return"):
+        assert np.isfinite(out[f"data4/metric/{key}"]).all(), key
+        np.testing.assert_allclose(out[f"data4/metric/{key}"], out[f"data1/metric/{key}"],
+                                   rtol=1e-4, atol=1e-4, err_msg=key)
 
 
 def test_playground_parallel_sizes_are_checked_before_compiling():
