@@ -335,11 +335,20 @@ def make_pool(config: dict, info: EnvInfo):
                                     for i in range(config["num_seeds"]) for j in range(n)])
 
 
+GPU_WARNING = ("Warning: on GPUs the env data of both env interfaces failed this project's check "
+               "(NVIDIA H200, jax 0.11.2, envpool 1.2.5: the callback's outputs differed from "
+               "envpool's own with 128 envs and 16 threads; the XLA step passed the check but gave "
+               "garbage rewards in training), so treat the scores of this run as unverified: run "
+               "benchmarks/atari_interface_check.py first and watch the reward_mismatch warnings.")
+
+
 def env_interface(config: dict, backend: str = "envpool") -> str:
     """'xla' (envpool's XLA custom calls) or 'callback' (the envs' Python step in an
     io_callback). `auto` takes xla for envpool on CPU and callback elsewhere: on an H200 (jax
-    0.11.2, envpool 1.2.5) the XLA step ran but returned garbage (Pong scores of 0 and 9e-44), so
-    GPUs go through the host. The ale backend always takes the callback."""
+    0.11.2, envpool 1.2.5) the XLA step ran but returned garbage in training (Pong scores of 0 and
+    9e-44), so GPUs go through the host. Neither is verified on a GPU: the callback too failed
+    benchmarks/atari_interface_check.py there (H200, 128 envs, 16 threads; see GPU_WARNING).
+    The ale backend always takes the callback."""
     choice = config.get("env_interface", "auto")
     if choice == "auto":
         return "xla" if jax.default_backend() == "cpu" and backend == "envpool" else "callback"
@@ -997,6 +1006,8 @@ def run(config: dict, run_dir: Path) -> dict:
     if jax.default_backend() == "cpu":
         print("No GPU found: JAX runs the Q-network on the CPU, which is slow for the Nature CNN; "
               "expect full-size Atari runs to take days (running anyway).")
+    elif env_backend(config) == "envpool":
+        print(GPU_WARNING)
     if not resume:
         (run_dir / "config.yaml").write_text(yaml.safe_dump(config, sort_keys=False))
     wandb_run = None
