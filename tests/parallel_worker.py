@@ -7,8 +7,8 @@ IN.json: {"script": "pqn_minatar" | "pqn_playground", "runs": {name: config}}. F
 OUT.npz gets <name>/metric/<key> (metrics [chunks, seeds]), <name>/param/<i> (final parameter
 leaves) and <name>/replicas_equal (1 if every device holds identical parameters). With
 "randomised": true (pqn_playground), each run trains on its own Playground task with a toy
-domain randomiser and 50-step episodes instead of the cheap Pendulum, and OUT.npz also gets <name>/model_keys and
-<name>/obs (each env's model key and its observation at the end)."""
+domain randomiser and 50-step episodes instead of the cheap Pendulum, and OUT.npz also gets
+<name>/model_keys and <name>/obs (each env's model key and its observation at the end)."""
 
 import importlib
 import json

@@ -173,6 +173,7 @@ def test_playground_data_parallel_domain_randomisation_matches_one_device(tmp_pa
     np.testing.assert_allclose(out["data4/obs"], out["data1/obs"], rtol=1e-6, atol=1e-6)
     assert not np.array_equal(out["data4/model_keys"][0], out["data4/model_keys"][1])
     assert int(out["data4/num_shards"]) == 4 and int(out["data4/replicas_equal"]) == 1
+    assert len(params(out, "data4")) == len(params(out, "data1")) > 0
     for a, b in zip(params(out, "data4"), params(out, "data1")):
         np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-5)
     for key in ("critic_loss", "actor_loss", "eval_return"):
