@@ -5,7 +5,7 @@
 #   bash benchmarks/gpu_runs.sh status RUNS_DIR          # last progress line of each run
 #   bash benchmarks/gpu_runs.sh collect RUNS_DIR OUT.tgz # metrics, summaries and logs in one archive
 #   bash benchmarks/gpu_runs.sh scaling OUT_DIR          # CheetahRun on 1 vs all GPUs (data-parallel)
-#   bash benchmarks/gpu_runs.sh atari RUNS_DIR           # Atari: the env-interface check (about a minute), then the
+#   bash benchmarks/gpu_runs.sh atari RUNS_DIR           # Atari: the in-jit env-interface check (about a minute), then the
 #                                                        # readable-vs-full speed pair, then ATARI_GAMES (Pong
 #                                                        # Breakout; ATARI_STEPS 1e7) side by side, in the background
 #   bash benchmarks/gpu_runs.sh smoke                    # first thing on a new stack: the scripts' short
@@ -37,10 +37,10 @@ case $cmd in
     ;;
   atari)
     runs=$1; mkdir -p "$runs"
-    python benchmarks/atari_interface_check.py --threads ${ATARI_THREADS:-8} --interfaces callback ale \
-      | tee "$runs/interface_check.md"  # the jitted env step must return the envs' own outputs
-    grep -q "| callback | yes | 0 |" "$runs/interface_check.md" \
-      || { echo "The callback interface returned other data than envpool's own: not training."; exit 1; }
+    # for the record: do the in-jit interfaces return the envs' own outputs here? (training
+    # below steps the envs from Python, env_interface=host, the GPU default)
+    python benchmarks/atari_interface_check.py --threads ${ATARI_THREADS:-8} --interfaces callback xla \
+      | tee "$runs/interface_check.md"
     setsid nohup bash -c "
       python benchmarks/simplified_speed.py --pairs atari --out '$runs/bench_simplified_atari.json' > '$runs/pair.log' 2>&1
       for game in ${ATARI_GAMES:-Pong Breakout}; do

@@ -39,10 +39,11 @@ num_logs: 100               # logging points (metrics.csv rows per seed)
 env_threads: 0              # envpool worker threads (0: one per core)
 env_backend: auto           # envpool | ale (ale-py's vector env, for Atari games where envpool
                             # cannot be installed: pip install -e '.[ale]'); auto: envpool if it
-                            # imports, else ale-py. ale always steps through the callback
+                            # imports, else ale-py. ale has no XLA step (callback or host)
 env_interface: auto         # xla: envpool's XLA step inside the jit; callback: its Python step
-                            # through an io_callback; auto: xla on CPU, callback on GPUs (where
-                            # envpool 1.2.5's XLA step returned garbage with jax 0.11.2)
+                            # through an io_callback inside the jit; host: its Python step from a
+                            # Python loop between jitted policy and update steps; auto: xla on CPU,
+                            # host on GPUs (where both in-jit interfaces returned wrong env data)
 matmul_precision: default   # 'highest' forces float32 matmuls on GPUs (slower)
 
 mode: train                 # train | eval | plot (the last two use an existing run_dir)

@@ -14,13 +14,15 @@ Q is the Nature CNN (32 8x8/4, 64 4x4/2, 64 3x3/1, dense 512) for image observat
 for vector observations, both with LayerNorm + ReLU after every hidden layer; the torso is
 picked from the observation shape.
 
-Environments run in envpool, stepped from inside the jit (its XLA interface on CPU; on GPUs its
-Python step through an io_callback, see `env_interface`; where envpool is not installed, Atari
-games run in ale-py's vector env through the io_callback, see `env_backend` and
-ALEVectorEnv, which presents the envpool behaviour below), so a logging chunk of training is one
-jitted function (lax.scan over updates, over rollout steps, epochs and minibatches); `run`
-calls it from a Python loop that checkpoints between chunks and can resume (`make_train` still
-gives every chunk in one jit). Seeds are vmapped: one pool of num_seeds * num_envs envs, seed i
+Environments run in envpool. On CPU they are stepped from inside the jit (envpool's XLA
+interface), so a logging chunk of training is one jitted function (lax.scan over updates, over
+rollout steps, epochs and minibatches). On GPUs both in-jit interfaces returned wrong env data,
+so there the envs step from a Python loop between a jitted policy step and a jitted update
+(`env_interface=host`, the same computation: on CPU it trains bit for bit as the XLA step
+does). Where envpool is not installed, Atari games run in ale-py's vector env (see
+`env_backend` and ALEVectorEnv, which presents the envpool behaviour below) through an
+io_callback or the host loop. `run` calls each chunk from a Python loop that checkpoints between
+chunks and can resume (`make_train` gives every chunk in one jit, for xla and callback). Seeds are vmapped: one pool of num_seeds * num_envs envs, seed i
 owning envs [i * num_envs, (i + 1) * num_envs). Envpool's episode bookkeeping, as measured on
 1.2.5:
 
@@ -142,8 +144,8 @@ def validate(config: dict) -> None:
     if config.get("env_backend", "auto") not in ("auto", "envpool", "ale"):
         raise ConfigError(f"env_backend must be 'auto', 'envpool' or 'ale', "
                           f"got {config['env_backend']!r}.")
-    if config.get("env_interface", "auto") not in ("auto", "xla", "callback"):
-        raise ConfigError(f"env_interface must be 'auto', 'xla' or 'callback', "
+    if config.get("env_interface", "auto") not in ("auto", "xla", "callback", "host"):
+        raise ConfigError(f"env_interface must be 'auto', 'xla', 'callback' or 'host', "
                           f"got {config['env_interface']!r}.")
     if config["wandb"]["mode"] not in ("disabled", "offline", "online"):
         raise ConfigError(f"wandb.mode must be 'disabled', 'offline' or 'online', "
@@ -224,8 +226,8 @@ def env_info(config: dict) -> EnvInfo:
     check_env_name(name, backend)
     if backend == "ale":
         if config.get("env_interface", "auto") == "xla":
-            raise ConfigError("env_backend=ale steps through the callback interface only; "
-                              "set env_interface=auto or env_interface=callback.")
+            raise ConfigError("env_backend=ale has no XLA step; set env_interface=auto, "
+                              "callback or host.")
         accepted = set(ALE_KWARGS)
     else:
         import envpool
@@ -335,39 +337,44 @@ def make_pool(config: dict, info: EnvInfo):
                                     for i in range(config["num_seeds"]) for j in range(n)])
 
 
-GPU_WARNING = ("Warning: on GPUs the env data of both env interfaces failed this project's check "
-               "(NVIDIA H200, jax 0.11.2, envpool 1.2.5: the callback's outputs differed from "
-               "envpool's own with 128 envs and 16 threads; the XLA step passed the check but gave "
-               "garbage rewards in training), so treat the scores of this run as unverified: run "
-               "benchmarks/atari_interface_check.py first and watch the reward_mismatch warnings.")
+GPU_WARNING = ("Warning: on GPUs the env data of both in-jit env interfaces failed this "
+               "project's check (NVIDIA H200, jax 0.11.2, envpool 1.2.5: the callback's outputs "
+               "differed from envpool's own with 128 envs and 16 threads; the XLA step passed the "
+               "check but gave garbage rewards in training), so treat the scores of this run as "
+               "unverified: env_interface=host (the GPU default) steps the envs outside the jit.")
 
 
 def env_interface(config: dict, backend: str = "envpool") -> str:
-    """'xla' (envpool's XLA custom calls) or 'callback' (the envs' Python step in an
-    io_callback). `auto` takes xla for envpool on CPU and callback elsewhere: on an H200 (jax
-    0.11.2, envpool 1.2.5) the XLA step ran but returned garbage in training (Pong scores of 0 and
-    9e-44), so GPUs go through the host. Neither is verified on a GPU: the callback too failed
-    benchmarks/atari_interface_check.py there (H200, 128 envs, 16 threads; see GPU_WARNING).
-    The ale backend always takes the callback."""
+    """'xla' (envpool's XLA custom calls inside the jit), 'callback' (the envs' Python step in
+    an io_callback inside the jit) or 'host' (the envs' Python step from a Python loop, between
+    jitted policy and update steps: no env call inside any jit). `auto` takes xla for envpool on
+    CPU and host elsewhere: on GPUs both in-jit interfaces returned wrong env data (see
+    GPU_WARNING), while the host loop hands XLA only what envpool returned. The ale backend takes
+    the callback on CPU too."""
     choice = config.get("env_interface", "auto")
     if choice == "auto":
-        return "xla" if jax.default_backend() == "cpu" and backend == "envpool" else "callback"
+        if jax.default_backend() != "cpu":
+            return "host"
+        return "xla" if backend == "envpool" else "callback"
     return choice
 
 
 def make_env_step(env, config: dict, info: EnvInfo):
-    """(handle, step) with step(handle, actions) -> (handle, (obs, reward, terminated, truncated,
-    raw reward, game over)) for all num_seeds * num_envs envs, callable inside jit. `handle`
-    orders the steps: envpool's XLA handle, or for the callbacks a step counter that each
-    callback takes and returns (a data dependency; an ordered io_callback's effect token made
-    XLA's GPU compiler fail on an H100, 'Check failed: shape.IsArray() || shape.IsTuple()')."""
+    """(handle, step) for all num_seeds * num_envs envs. For xla and callback, step(handle,
+    actions) -> (handle, (obs, reward, terminated, truncated, raw reward, game over)) is
+    callable inside jit, and `handle` orders the steps: envpool's XLA handle, or for the callback
+    a step counter that each callback takes and returns (a data dependency; an ordered
+    io_callback's effect token made XLA's GPU compiler fail on an H100, 'Check failed:
+    shape.IsArray() || shape.IsTuple()'). For host, step(actions) -> the same outputs as NumPy
+    arrays, called from Python (the handle is an unused counter)."""
     n = config["num_seeds"] * config["alg"]["num_envs"]
 
     def unpack(reward, term, trunc, out):  # info: unclipped reward, game end (Atari)
         return (reward, term.astype(bool), trunc.astype(bool), out.get("reward", reward),
                 out.get("terminated", term).astype(bool))
 
-    if env_interface(config, info.backend) == "xla":
+    interface = env_interface(config, info.backend)
+    if interface == "xla":
         handle, _, _, xla_step = env.xla()
         env_ids = jnp.arange(n, dtype=jnp.int32)
 
@@ -380,13 +387,19 @@ def make_env_step(env, config: dict, info: EnvInfo):
     shapes = (jax.ShapeDtypeStruct((n,) + info.obs_shape, info.obs_dtype), vec(jnp.float32),
               vec(jnp.bool_), vec(jnp.bool_), vec(jnp.float32), vec(jnp.bool_))
 
-    def host_step(handle, actions):  # owned copies: nothing handed to JAX aliases envpool's memory
+    def host_step(actions):  # owned copies: nothing handed to JAX aliases envpool's memory
         obs, reward, term, trunc, out = env.step(np.asarray(actions))
-        return np.asarray(handle + 1, np.int32), tuple(np.array(x, s.dtype) for x, s in zip(
+        return tuple(np.array(x, s.dtype) for x, s in zip(
             (obs,) + unpack(reward, term, trunc, out), shapes))
 
+    if interface == "host":
+        return np.zeros((), np.int32), host_step
+
+    def counted_step(handle, actions):
+        return np.asarray(handle + 1, np.int32), host_step(actions)
+
     def step(handle, actions):
-        return io_callback(host_step, (jax.ShapeDtypeStruct((), jnp.int32), shapes),
+        return io_callback(counted_step, (jax.ShapeDtypeStruct((), jnp.int32), shapes),
                            handle, actions)
     return np.zeros((), np.int32), step
 
@@ -544,6 +557,7 @@ class Trainer(NamedTuple):
     init: Callable  # init(seed) -> TrainState of seeds seed, seed+1, ...
     start: Callable  # start(ts, update) -> Runner on freshly reset envs (host call, not jit-able)
     run_chunk: Callable  # run_chunk(runner) -> (runner, metrics per seed): one logging chunk
+    compile: Callable  # compile(runner) -> run_chunk compiled for it (what `run` calls)
     train: Callable  # train(seed) -> (final Runner, metrics [chunks, seeds]): every chunk in one jit
     network: nn.Module
     info: EnvInfo
@@ -558,12 +572,14 @@ def seed_keys(seed, num_seeds: int):
 def make_trainer(config: dict, log_fn: Callable | None = None) -> Trainer:
     """Build the pieces of training (see Trainer) on one envpool of num_seeds * num_envs envs.
 
-    `run` calls `start` (which resets every env on the host) and then the jitted `run_chunk`
-    from a Python loop over chunks, checkpointing between them: the env handle (envpool's XLA
-    handle, or the callbacks' step counter) is an array in the Runner, threaded from one call to
-    the next, so the first envpool step follows the reset and every later one the step before. `train` runs every chunk inside one jit
-    (resetting the envs through an io_callback first), calling `log_fn(chunk, metrics)`
-    on the host after each chunk, for tests and benchmarks.
+    `run` calls `start` (which resets every env on the host) and then `run_chunk` from a Python
+    loop over chunks, checkpointing between them. For xla and callback, run_chunk is jit-able
+    and the env handle (envpool's XLA handle, or the callback's step counter) is an array in the
+    Runner, threaded from one call to the next, so the first envpool step follows the reset and
+    every later one the step before. For host, run_chunk is a Python loop over updates whose
+    pieces are jitted, the same computation with the env step between them. `train` runs every
+    chunk inside one jit (resetting the envs through an io_callback first; not for host),
+    calling `log_fn(chunk, metrics)` on the host after each chunk, for tests and benchmarks.
     """
     validate(config)
     alg = config["alg"]
@@ -572,6 +588,7 @@ def make_trainer(config: dict, log_fn: Callable | None = None) -> Trainer:
     num_seeds, num_envs, num_steps = config["num_seeds"], alg["num_envs"], alg["num_steps"]
     env = make_pool(config, info)
     handle, env_step_fn = make_env_step(env, config, info)
+    host = env_interface(config, info.backend) == "host"
 
     network = QNetwork(info.num_actions, image=len(info.obs_shape) == 3,
                        hidden=tuple(alg["mlp_hidden"]))
@@ -629,47 +646,82 @@ def make_trainer(config: dict, log_fn: Callable | None = None) -> Trainer:
         return ts._replace(params=params, opt_state=opt_state), dict(
             loss=loss.mean(), q_mean=q_mean.mean(), target_mean=target_mean)
 
-    def update_step(runner: Runner, _):
+    # One update = begin (keys, epsilon), a rollout of num_steps env steps (act, step the envs,
+    # record), then learn. The in-jit interfaces scan the rollout inside one jitted update; the
+    # host interface runs the same pieces from Python with the env step between them.
+    def begin(runner: Runner):
         ts = runner.ts
         eps = epsilon(runner.update / sizes["num_updates"], alg["eps_start"], alg["eps_finish"],
                       alg["eps_decay"])
         keys = jax.vmap(lambda k: jax.random.split(k, 3))(ts.rng)  # [S, 3, 2]
-        ts = ts._replace(rng=keys[:, 0])
         step_keys = jax.vmap(lambda k: jax.random.split(k, num_steps))(keys[:, 1]).swapaxes(0, 1)
+        return ts._replace(rng=keys[:, 0]), eps, step_keys, keys[:, 2]
 
-        # 1. Rollout: num_steps steps of every env, all seeds in one envpool call per step.
-        def env_step(carry, key):  # key [S, 2]
-            handle, obs, score, clipped, prev_done = carry
-            q = q_all(ts.params, obs)
-            action = jax.vmap(eps_greedy, in_axes=(0, 0, None))(key, q, eps).astype(jnp.int32)
-            handle, out = env_step_fn(handle, action.reshape(-1))
-            next_obs, reward, term, trunc, raw, game_end = map(per_seed, out)  # raw: unclipped
-            game_over = game_end | trunc
-            score, clipped, done = score + raw, clipped + reward, term | trunc
-            tr = Transition(obs, action, reward, term, done, ~prev_done, q, game_over,
-                            jnp.where(game_over, score, 0.0), jnp.where(game_over, clipped, 0.0),
-                            jnp.sign(reward) != jnp.sign(raw))
-            carry = (handle, next_obs, jnp.where(game_over, 0.0, score),
-                     jnp.where(game_over, 0.0, clipped), done)
-            return carry, tr
+    def act(params, obs, key, eps):  # key [S, 2]
+        q = q_all(params, obs)
+        return q, jax.vmap(eps_greedy, in_axes=(0, 0, None))(key, q, eps).astype(jnp.int32)
 
-        carry = (runner.handle, runner.obs, runner.score, runner.clipped_score, runner.prev_done)
-        (handle, obs, score, clipped, prev_done), traj = jax.lax.scan(env_step, carry, step_keys)
+    def record(carry, obs, action, q, out):
+        """The transition of one env step, and each env's running scores."""
+        score, clipped, prev_done = carry
+        next_obs, reward, term, trunc, raw, game_end = map(per_seed, out)  # raw: unclipped
+        game_over = game_end | trunc
+        score, clipped, done = score + raw, clipped + reward, term | trunc
+        tr = Transition(obs, action, reward, term, done, ~prev_done, q, game_over,
+                        jnp.where(game_over, score, 0.0), jnp.where(game_over, clipped, 0.0),
+                        jnp.sign(reward) != jnp.sign(raw))
+        return (next_obs, jnp.where(game_over, 0.0, score), jnp.where(game_over, 0.0, clipped),
+                done), tr
 
-        # 2. Targets and updates per seed; max_a Q(s'_{T-1}, a) needs one more forward pass.
+    def finish(runner: Runner, ts, eps, traj: Transition, after, learn_key):
+        """Targets and updates per seed (max_a Q(s'_{T-1}, a) needs one more forward pass)."""
+        obs, score, clipped, prev_done = after
         last_q = q_all(ts.params, obs)
         traj_s = jax.tree.map(lambda x: x.swapaxes(0, 1), traj)  # [S, T, N, ...]
-        ts, m = jax.vmap(learn)(ts, traj_s, last_q, keys[:, 2])
+        ts, m = jax.vmap(learn)(ts, traj_s, last_q, learn_key)
         m.update(games=traj.game_over.sum((0, 2)), score_sum=traj.game_score.sum((0, 2)),
                  clipped_sum=traj.game_clipped.sum((0, 2)), epsilon=jnp.full(num_seeds, eps),
                  reward_mismatch=traj.reward_mismatch.sum((0, 2)))
-        return Runner(ts, handle, obs, score, clipped, prev_done, runner.update + 1), m
+        return Runner(ts, runner.handle, obs, score, clipped, prev_done, runner.update + 1), m
+
+    def update_step(runner: Runner, _):  # xla and callback: the whole update inside the jit
+        ts, eps, step_keys, learn_key = begin(runner)
+
+        def env_step(carry, key):  # all seeds in one envpool call per step
+            handle, obs, *scores = carry
+            q, action = act(ts.params, obs, key, eps)
+            handle, out = env_step_fn(handle, action.reshape(-1))
+            after, tr = record(scores, obs, action, q, out)
+            return (handle, *after), tr
+
+        carry = (runner.handle, runner.obs, runner.score, runner.clipped_score, runner.prev_done)
+        (handle, *after), traj = jax.lax.scan(env_step, carry, step_keys)
+        return finish(runner._replace(handle=handle), ts, eps, traj, after, learn_key)
+
+    def record_all(runner: Runner, steps):  # host: the rollout's transitions from its outputs
+        scores = (runner.score, runner.clipped_score, runner.prev_done)
+        after, traj = jax.lax.scan(lambda c, x: record(c[1:], *x), (runner.obs,) + scores, steps)
+        return traj, after  # after: the last obs and scores
+
+    jit_begin, jit_act = jax.jit(begin), jax.jit(act)
+    jit_finish = jax.jit(lambda runner, ts, eps, steps, learn_key: finish(
+        runner, ts, eps, *record_all(runner, steps), learn_key))
+
+    def host_update(runner: Runner):  # host: the envs step in Python between jitted calls
+        ts, eps, step_keys, learn_key = jit_begin(runner)
+        obs, steps = runner.obs, []
+        for t in range(num_steps):
+            q, action = jit_act(ts.params, obs, step_keys[t], eps)
+            out = jax.device_put(env_step_fn(np.asarray(action).reshape(-1)))
+            steps.append((obs, action, q, out))
+            obs = per_seed(out[0])
+        steps = jax.tree.map(lambda *xs: jnp.stack(xs), *steps)  # [T, ...]
+        return jit_finish(runner, ts, eps, steps, learn_key)
 
     def finite(tree):
         return jnp.all(jnp.asarray([jnp.isfinite(x).all() for x in jax.tree.leaves(tree)]))
 
-    def run_chunk(runner: Runner):
-        runner, m = jax.lax.scan(update_step, runner, None, sizes["updates_per_chunk"])
+    def chunk_metrics(runner: Runner, m):  # m: every update's metrics, stacked
         games = m["games"].sum(0)  # per seed
         metrics = {k: m[k].mean(0) for k in ("loss", "q_mean", "target_mean")}
         metrics.update(
@@ -680,7 +732,37 @@ def make_trainer(config: dict, log_fn: Callable | None = None) -> Trainer:
             finite_loss=jnp.isfinite(m["loss"]).all(0),
             finite_params=jax.vmap(finite)(runner.ts.params),
         )
-        return runner, metrics
+        return metrics
+
+    def run_chunk(runner: Runner):
+        if host:  # a Python loop over the chunk's updates
+            ms = []
+            for _ in range(sizes["updates_per_chunk"]):
+                runner, m = host_update(runner)
+                ms.append(m)
+            return runner, jit_chunk_metrics(runner, jax.tree.map(lambda *xs: jnp.stack(xs), *ms))
+        runner, m = jax.lax.scan(update_step, runner, None, sizes["updates_per_chunk"])
+        return runner, chunk_metrics(runner, m)
+
+    jit_chunk_metrics = jax.jit(chunk_metrics)
+
+    def compile_chunk(runner: Runner):
+        """run_chunk, compiled for `runner`: one donated executable for xla and callback; for
+        host the loop, after a first call of each jitted piece on stand-in inputs (they are
+        pure: no env steps), so that the first chunk is not slowed by compilation."""
+        if not host:
+            return jax.jit(run_chunk, donate_argnums=0).lower(runner).compile()
+        ts, eps, step_keys, learn_key = jit_begin(runner)
+        q, action = jit_act(ts.params, runner.obs, step_keys[0], eps)
+        n = num_seeds * num_envs
+        out = (jnp.zeros((n,) + info.obs_shape, info.obs_dtype), jnp.zeros(n), jnp.zeros(n, bool),
+               jnp.zeros(n, bool), jnp.zeros(n), jnp.zeros(n, bool))
+        steps = jax.tree.map(lambda x: jnp.zeros((num_steps,) + x.shape, x.dtype),
+                             (runner.obs, action, q, out))
+        _, m = jit_finish(runner, ts, eps, steps, learn_key)
+        jax.block_until_ready(jit_chunk_metrics(runner, jax.tree.map(
+            lambda x: jnp.stack([x] * sizes["updates_per_chunk"]), m)))
+        return run_chunk
 
     def init_all(seed) -> TrainState:
         return jax.vmap(init)(seed_keys(seed, num_seeds))
@@ -698,6 +780,10 @@ def make_trainer(config: dict, log_fn: Callable | None = None) -> Trainer:
         return runner_from(ts, jnp.asarray(handle), jnp.asarray(reset_envs()), update)
 
     def train(seed):
+        if host:
+            raise ConfigError("env_interface=host steps the envs from Python between jitted "
+                              "steps, so training cannot be one jitted function; use run() (the "
+                              "script) or Trainer.start and run_chunk, or env_interface=xla.")
         ts = init_all(seed)
         obs = io_callback(
             reset_envs, jax.ShapeDtypeStruct((num_seeds * num_envs,) + info.obs_shape,
@@ -714,7 +800,7 @@ def make_trainer(config: dict, log_fn: Callable | None = None) -> Trainer:
 
         return jax.lax.scan(chunk, runner, jnp.arange(sizes["num_chunks"]))
 
-    return Trainer(sizes, init_all, start, run_chunk, train, network, info)
+    return Trainer(sizes, init_all, start, run_chunk, compile_chunk, train, network, info)
 
 
 def make_train(config: dict, log_fn: Callable | None = None):
@@ -1006,7 +1092,7 @@ def run(config: dict, run_dir: Path) -> dict:
     if jax.default_backend() == "cpu":
         print("No GPU found: JAX runs the Q-network on the CPU, which is slow for the Nature CNN; "
               "expect full-size Atari runs to take days (running anyway).")
-    elif env_backend(config) == "envpool":
+    elif env_interface(config, env_backend(config)) != "host":
         print(GPU_WARNING)
     if not resume:
         (run_dir / "config.yaml").write_text(yaml.safe_dump(config, sort_keys=False))
@@ -1046,7 +1132,7 @@ def run(config: dict, run_dir: Path) -> dict:
     # them here (fresh games; the games in progress at the crash are lost) while the parameters,
     # optimiser states, RNG keys and update counter (epsilon and lr schedules) continue.
     runner = trainer.start(state.ts, state.update)
-    run_chunk = jax.jit(trainer.run_chunk, donate_argnums=0).lower(runner).compile()
+    run_chunk = trainer.compile(runner)
     print(f"Compiled in {time.time() - t:.0f}s; training.")
     logger.start(elapsed)
     every = config.get("checkpoint_every", 1)

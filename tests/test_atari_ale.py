@@ -131,7 +131,7 @@ def test_backend_choice_and_its_errors(monkeypatch):
         pqn.env_info(ale_config(env="Pongg-v5"))
     with pytest.raises(pqn.ConfigError, match="LunarLander-v3 need envpool"):
         pqn.env_info(ale_config(env="LunarLander-v3"))
-    with pytest.raises(pqn.ConfigError, match="^env_backend=ale steps through the callback"):
+    with pytest.raises(pqn.ConfigError, match="^env_backend=ale has no XLA step"):
         pqn.env_info(ale_config("env_interface=xla"))
     assert pqn.env_interface(ale_config(), "ale") == "callback"
 

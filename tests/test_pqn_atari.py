@@ -213,7 +213,7 @@ def test_preset_is_the_authors():
     (["alg.num_steps=-4"], "alg.num_steps must be a positive"),
     (["num_seeds=0"], "num_seeds must be a positive"),
     (["alg.eps_decay=0"], "alg.eps_decay must lie in"),
-    (["env_interface=ffi"], "env_interface must be 'auto', 'xla' or 'callback'"),
+    (["env_interface=ffi"], "env_interface must be 'auto', 'xla', 'callback' or 'host'"),
     (["alg.lam=1.5"], "alg.lam must lie in"),
     (["wandb.mode=cloud"], "wandb.mode must be"),
 ])
@@ -368,21 +368,40 @@ def test_env_step_interfaces_agree_on_an_atari_game():
     np.testing.assert_array_equal(np.sign(raw), np.sign(reward))  # what the runs check on the fly
 
 
-def test_callback_interface_trains_exactly_as_the_xla_one():
-    """env_interface=callback (envpool's Python step in an io_callback, the GPU default) must give
-    the same episodes, metrics and parameters as envpool's XLA step (LunarLander's MLP here;
-    the Atari outputs of the two interfaces are compared above)."""
-    env = "LunarLander-v3"
-    steps = "alg.total_timesteps=512"
-    assert pqn.env_interface(atari_config()) == ("xla" if jax.default_backend() == "cpu" else "callback")
-    ra, ma = train(atari_config(steps, "env_interface=xla", env=env))
-    rb, mb = train(atari_config(steps, "env_interface=callback", env=env))
-    for key in ma:
-        np.testing.assert_array_equal(np.asarray(ma[key]), np.asarray(mb[key]), err_msg=key)
-    for a, b in zip(jax.tree.leaves(ra.ts.params), jax.tree.leaves(rb.ts.params)):
-        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
-    np.testing.assert_array_equal(np.asarray(ra.obs), np.asarray(rb.obs))
-    assert np.asarray(ma["episodes"]).sum() > 0  # episodes ended, so resets were compared too
+def train_by_chunks(config):
+    """What `run` does: start the envs, compile run_chunk, call it once per logging chunk."""
+    trainer = pqn.make_trainer(config)
+    runner = trainer.start(jax.jit(trainer.init)(config["seed"]))
+    run_chunk, chunks = trainer.compile(runner), []
+    for _ in range(trainer.sizes["num_chunks"]):
+        runner, metrics = run_chunk(runner)
+        chunks.append(jax.device_get(metrics))
+    return runner, {k: np.stack([m[k] for m in chunks]) for k in chunks[0]}
+
+
+def test_callback_and_host_interfaces_train_exactly_as_the_xla_one():
+    """env_interface=callback (envpool's Python step in an io_callback) and env_interface=host
+    (the GPU default: the envs step from a Python loop between jitted pieces) must give the same
+    episodes, metrics and parameters as envpool's XLA step (LunarLander's MLP, 2 seeds; the Atari
+    outputs of the interfaces are compared above)."""
+    steps = ["alg.total_timesteps=512", "num_seeds=2"]
+    assert pqn.env_interface(atari_config()) == ("xla" if jax.default_backend() == "cpu" else "host")
+    runs = {interface: train_by_chunks(atari_config(*steps, f"env_interface={interface}",
+                                                    env="LunarLander-v3"))
+            for interface in ("xla", "callback", "host")}
+    ra, ma = runs["xla"]
+    assert ma["episodes"].sum() > 0  # episodes ended, so resets were compared too
+    for name in ("callback", "host"):
+        rb, mb = runs[name]
+        for key in ma:
+            np.testing.assert_array_equal(ma[key], mb[key], err_msg=f"{name}: {key}")
+        for a, b in zip(jax.tree.leaves(ra.ts.params), jax.tree.leaves(rb.ts.params)):
+            np.testing.assert_array_equal(np.asarray(a), np.asarray(b), err_msg=name)
+        np.testing.assert_array_equal(np.asarray(ra.obs), np.asarray(rb.obs), err_msg=name)
+        assert int(rb.update) == int(ra.update) == 512 // 32  # every update ran
+    with pytest.raises(pqn.ConfigError, match="^env_interface=host steps the envs from Python"):
+        jax.jit(pqn.make_train(atari_config(*steps, "env_interface=host",
+                                            env="LunarLander-v3")))(0)
 
 
 def test_command_line_run(tmp_path):
