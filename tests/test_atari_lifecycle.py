@@ -22,7 +22,7 @@ pytest.importorskip("envpool")
 LANDER = ["env=LunarLander-v3", "alg.num_envs=4", "alg.num_steps=8", "alg.num_minibatches=2",
           "alg.num_epochs=1", "alg.mlp_hidden=[32,32]", "alg.total_timesteps=256", "num_logs=4",
           "num_seeds=2", "seed=3", "checkpoint_every=2",
-          "env_interface=callback"]  # the GPU default, here through run()'s donated run_chunk
+          "env_interface=host"]  # the GPU default: run() drives the host loop
 SEEDS = (3, 4)
 
 
