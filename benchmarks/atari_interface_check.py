@@ -3,7 +3,9 @@
 callback), steps a pool inside one jitted `lax.scan` with random actions and, on a second pool
 with the same env seeds, the same actions from plain Python, then compares every output step by
 step. Also counts the steps whose clipped and raw rewards differ in sign (never, for correct data)
-and the mean raw score of the games that ended. Run it first on a new machine or jax version:
+and the mean raw score of the games that ended. (env_interface=host, the GPU default, needs no
+check: it is the plain Python step itself, with the policy and update jitted around it.) Run it
+first on a new machine or jax version:
 
     python benchmarks/atari_interface_check.py [--game Pong] [--envs 128] [--steps 3000] [--threads 16]
 """

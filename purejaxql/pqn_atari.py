@@ -509,7 +509,7 @@ class TrainState(NamedTuple):  # one per seed (leading seed axis in the runner)
 
 class Runner(NamedTuple):
     ts: TrainState
-    handle: jax.Array  # envpool's XLA handle, threaded through every step
+    handle: jax.Array  # envpool's XLA handle or the callback's step counter (unused by host)
     obs: jax.Array  # [seeds, envs, ...] observation to act on next
     score: jax.Array  # raw score of each env's current game
     clipped_score: jax.Array  # the same with clipped rewards
@@ -557,7 +557,7 @@ class Trainer(NamedTuple):
     init: Callable  # init(seed) -> TrainState of seeds seed, seed+1, ...
     start: Callable  # start(ts, update) -> Runner on freshly reset envs (host call, not jit-able)
     run_chunk: Callable  # run_chunk(runner) -> (runner, metrics per seed): one logging chunk
-    compile: Callable  # compile(runner) -> run_chunk compiled for it (what `run` calls)
+    compile: Callable  # compile(runner) -> run_chunk ready for it, compiled (what `run` calls)
     train: Callable  # train(seed) -> (final Runner, metrics [chunks, seeds]): every chunk in one jit
     network: nn.Module
     info: EnvInfo
@@ -699,11 +699,17 @@ def make_trainer(config: dict, log_fn: Callable | None = None) -> Trainer:
         return finish(runner._replace(handle=handle), ts, eps, traj, after, learn_key)
 
     def record_all(runner: Runner, steps):  # host: the rollout's transitions from its outputs
-        scores = (runner.score, runner.clipped_score, runner.prev_done)
-        after, traj = jax.lax.scan(lambda c, x: record(c[1:], *x), (runner.obs,) + scores, steps)
+        """steps: num_steps (action, q, env outputs) tuples; the obs acted on at step t is the
+        runner's for t = 0 and the one step t - 1 returned after that."""
+        obs = jnp.stack([runner.obs] + [per_seed(out[0]) for _, _, out in steps[:-1]])
+        xs = (obs,) + jax.tree.map(lambda *x: jnp.stack(x), *steps)  # [T, ...]
+        carry = (runner.obs, runner.score, runner.clipped_score, runner.prev_done)
+        after, traj = jax.lax.scan(lambda c, x: record(c[1:], *x), carry, xs)
         return traj, after  # after: the last obs and scores
 
-    jit_begin, jit_act = jax.jit(begin), jax.jit(act)
+    jit_begin = jax.jit(begin)
+    jit_act = jax.jit(lambda params, obs, step_keys, t, eps: act(  # obs [S, N, ...] or [S * N, ...]
+        params, obs.reshape((num_seeds, num_envs) + info.obs_shape), step_keys[t], eps))
     jit_finish = jax.jit(lambda runner, ts, eps, steps, learn_key: finish(
         runner, ts, eps, *record_all(runner, steps), learn_key))
 
@@ -711,11 +717,10 @@ def make_trainer(config: dict, log_fn: Callable | None = None) -> Trainer:
         ts, eps, step_keys, learn_key = jit_begin(runner)
         obs, steps = runner.obs, []
         for t in range(num_steps):
-            q, action = jit_act(ts.params, obs, step_keys[t], eps)
-            out = jax.device_put(env_step_fn(np.asarray(action).reshape(-1)))
-            steps.append((obs, action, q, out))
-            obs = per_seed(out[0])
-        steps = jax.tree.map(lambda *xs: jnp.stack(xs), *steps)  # [T, ...]
+            q, action = jit_act(ts.params, obs, step_keys, np.int32(t), eps)
+            out = jax.device_put(env_step_fn(np.asarray(action).reshape(-1)))  # one sync a step
+            steps.append((action, q, out))
+            obs = out[0]
         return jit_finish(runner, ts, eps, steps, learn_key)
 
     def finite(tree):
@@ -740,11 +745,12 @@ def make_trainer(config: dict, log_fn: Callable | None = None) -> Trainer:
             for _ in range(sizes["updates_per_chunk"]):
                 runner, m = host_update(runner)
                 ms.append(m)
-            return runner, jit_chunk_metrics(runner, jax.tree.map(lambda *xs: jnp.stack(xs), *ms))
+            return runner, jit_chunk_metrics(runner, ms)
         runner, m = jax.lax.scan(update_step, runner, None, sizes["updates_per_chunk"])
         return runner, chunk_metrics(runner, m)
 
-    jit_chunk_metrics = jax.jit(chunk_metrics)
+    jit_chunk_metrics = jax.jit(lambda runner, ms: chunk_metrics(  # host: ms, one per update
+        runner, jax.tree.map(lambda *x: jnp.stack(x), *ms)))
 
     def compile_chunk(runner: Runner):
         """run_chunk, compiled for `runner`: one donated executable for xla and callback; for
@@ -753,15 +759,13 @@ def make_trainer(config: dict, log_fn: Callable | None = None) -> Trainer:
         if not host:
             return jax.jit(run_chunk, donate_argnums=0).lower(runner).compile()
         ts, eps, step_keys, learn_key = jit_begin(runner)
-        q, action = jit_act(ts.params, runner.obs, step_keys[0], eps)
-        n = num_seeds * num_envs
-        out = (jnp.zeros((n,) + info.obs_shape, info.obs_dtype), jnp.zeros(n), jnp.zeros(n, bool),
-               jnp.zeros(n, bool), jnp.zeros(n), jnp.zeros(n, bool))
-        steps = jax.tree.map(lambda x: jnp.zeros((num_steps,) + x.shape, x.dtype),
-                             (runner.obs, action, q, out))
-        _, m = jit_finish(runner, ts, eps, steps, learn_key)
-        jax.block_until_ready(jit_chunk_metrics(runner, jax.tree.map(
-            lambda x: jnp.stack([x] * sizes["updates_per_chunk"]), m)))
+        n, f32 = num_seeds * num_envs, jnp.float32
+        out = (jnp.zeros((n,) + info.obs_shape, info.obs_dtype), jnp.zeros(n, f32),
+               jnp.zeros(n, bool), jnp.zeros(n, bool), jnp.zeros(n, f32), jnp.zeros(n, bool))
+        jit_act(ts.params, out[0], step_keys, np.int32(0), eps)  # the obs that steps return ...
+        q, action = jit_act(ts.params, runner.obs, step_keys, np.int32(0), eps)  # ... the runner's
+        _, m = jit_finish(runner, ts, eps, [(action, q, out)] * num_steps, learn_key)
+        jax.block_until_ready(jit_chunk_metrics(runner, [m] * sizes["updates_per_chunk"]))
         return run_chunk
 
     def init_all(seed) -> TrainState:
@@ -1076,7 +1080,7 @@ def run(config: dict, run_dir: Path) -> dict:
     """Train with `config`, writing config.yaml, metrics.csv, a checkpoint and the latest params
     every `checkpoint_every` chunks, summary.json and learning_curve.png to run_dir. With
     config['resume'], continue run_dir's interrupted run from its last checkpoint. A Python loop
-    drives the jitted, seed-vmapped run_chunk."""
+    drives the seed-vmapped run_chunk (one jitted function, or for host a loop of jitted pieces)."""
     import yaml
 
     run_dir = Path(run_dir)

@@ -22,14 +22,17 @@ def compose(config_name="pqn_playground", overrides=()):
 
 
 def atari_step_rollout(pqn_atari, config, steps, seed=0):
-    """pqn_atari's make_env_step outputs over `steps` steps of uniformly random actions, jitted,
-    on a fresh pool of config's envs: (obs, reward, terminated, truncated, raw, game over) as
+    """pqn_atari's make_env_step outputs over `steps` steps of uniformly random actions, jitted
+    (an in-jit interface: where config's resolves to host, the callback), on a fresh pool of
+    config's envs: (obs, reward, terminated, truncated, raw, game over) as
     NumPy arrays [steps, envs, ...]."""
     import jax
     import jax.numpy as jnp
     import numpy as np
 
     info = pqn_atari.env_info(config)
+    if pqn_atari.env_interface(config, info.backend) == "host":  # GPUs: the in-jit callback
+        config = {**config, "env_interface": "callback"}
     env = pqn_atari.make_pool(config, info)
     handle, step = pqn_atari.make_env_step(env, config, info)
     env.reset()

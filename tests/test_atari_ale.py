@@ -5,6 +5,8 @@ time limits in agent steps), the backend choice and its errors, and a short Pong
 script and mode=eval."""
 
 import importlib
+
+import jax
 import numpy as np
 import pytest
 from conftest import atari_step_rollout, compose
@@ -133,7 +135,8 @@ def test_backend_choice_and_its_errors(monkeypatch):
         pqn.env_info(ale_config(env="LunarLander-v3"))
     with pytest.raises(pqn.ConfigError, match="^env_backend=ale has no XLA step"):
         pqn.env_info(ale_config("env_interface=xla"))
-    assert pqn.env_interface(ale_config(), "ale") == "callback"
+    assert pqn.env_interface(ale_config(), "ale") == ("callback" if jax.default_backend() == "cpu"
+                                                      else "host")
 
     hidden = hide_modules(monkeypatch, "envpool")
     assert pqn.env_backend({"env_backend": "auto"}) == "ale"
@@ -164,7 +167,8 @@ def test_pong_trains_and_evaluates_through_ale_where_envpool_is_missing(tmp_path
     config = ale_config("env_kwargs.max_episode_steps=10", "env_threads=1", "env_backend=auto")
     config["run_dir"] = str(tmp_path)
     summary = pqn.run(config, tmp_path)
-    assert summary["env_backend"] == "ale" and summary["env_interface"] == "callback"
+    assert summary["env_backend"] == "ale"
+    assert summary["env_interface"] == ("callback" if jax.default_backend() == "cpu" else "host")
     assert summary["env_steps"] == 128
     rows = pqn.read_metrics(tmp_path / "metrics.csv")
     assert len(rows) == 2 and all(np.isfinite(r["loss"]) for r in rows)

@@ -291,9 +291,23 @@ def test_inconsistent_env_rewards_are_reported(tmp_path, monkeypatch, capsys):
 # ---------------------------------------------------------------------------------------------
 
 
-def train(config, seed=None):
-    fn = jax.jit(pqn.make_train(config))
-    return jax.block_until_ready(fn(config["seed"] if seed is None else seed))
+def train_by_chunks(config):
+    """What `run` does: start the envs, compile run_chunk, call it once per logging chunk."""
+    trainer = pqn.make_trainer(config)
+    runner = trainer.start(jax.jit(trainer.init)(config["seed"]))
+    run_chunk, chunks = trainer.compile(runner), []
+    for _ in range(trainer.sizes["num_chunks"]):
+        runner, metrics = run_chunk(runner)
+        chunks.append(jax.device_get(metrics))
+    return runner, {k: np.stack([m[k] for m in chunks]) for k in chunks[0]}
+
+
+def train(config):
+    """(final Runner, metrics [chunks, seeds]): every chunk in one jit (make_train), or where
+    config's env interface is the host loop (GPUs), chunk by chunk as `run` does."""
+    if pqn.env_interface(config) == "host":
+        return train_by_chunks(config)
+    return jax.block_until_ready(jax.jit(pqn.make_train(config))(config["seed"]))
 
 
 def check_metrics(metrics, chunks, seeds):
@@ -368,17 +382,6 @@ def test_env_step_interfaces_agree_on_an_atari_game():
     np.testing.assert_array_equal(np.sign(raw), np.sign(reward))  # what the runs check on the fly
 
 
-def train_by_chunks(config):
-    """What `run` does: start the envs, compile run_chunk, call it once per logging chunk."""
-    trainer = pqn.make_trainer(config)
-    runner = trainer.start(jax.jit(trainer.init)(config["seed"]))
-    run_chunk, chunks = trainer.compile(runner), []
-    for _ in range(trainer.sizes["num_chunks"]):
-        runner, metrics = run_chunk(runner)
-        chunks.append(jax.device_get(metrics))
-    return runner, {k: np.stack([m[k] for m in chunks]) for k in chunks[0]}
-
-
 def test_callback_and_host_interfaces_train_exactly_as_the_xla_one():
     """env_interface=callback (envpool's Python step in an io_callback) and env_interface=host
     (the GPU default: the envs step from a Python loop between jitted pieces) must give the same
@@ -402,6 +405,22 @@ def test_callback_and_host_interfaces_train_exactly_as_the_xla_one():
     with pytest.raises(pqn.ConfigError, match="^env_interface=host steps the envs from Python"):
         jax.jit(pqn.make_train(atari_config(*steps, "env_interface=host",
                                             env="LunarLander-v3")))(0)
+
+
+def test_host_loop_compiles_nothing_after_trainer_compile(caplog):
+    """Trainer.compile warms every jitted piece of the host loop up, so that training (and the
+    steps/s it logs) runs no compilation."""
+    config = atari_config("num_seeds=2", "env_interface=host", env="LunarLander-v3")
+    trainer = pqn.make_trainer(config)
+    runner = trainer.start(jax.jit(trainer.init)(0))
+    run_chunk = trainer.compile(runner)
+    with jax.log_compiles(), caplog.at_level("WARNING", logger="jax"):
+        for _ in range(trainer.sizes["num_chunks"]):
+            runner, metrics = run_chunk(runner)
+        jax.block_until_ready(metrics)
+    compiled = [r.getMessage() for r in caplog.records if "ompil" in r.getMessage()]
+    assert not compiled, compiled
+    assert int(runner.update) == trainer.sizes["num_updates"]
 
 
 def test_command_line_run(tmp_path):
