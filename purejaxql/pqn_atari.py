@@ -22,8 +22,9 @@ so there the envs step from a Python loop between a jitted policy step and a jit
 does). Where envpool is not installed, Atari games run in ale-py's vector env (see
 `env_backend` and ALEVectorEnv, which presents the envpool behaviour below) through an
 io_callback or the host loop. `run` calls each chunk from a Python loop that checkpoints between
-chunks and can resume (`make_train` gives every chunk in one jit, for xla and callback). Seeds are vmapped: one pool of num_seeds * num_envs envs, seed i
-owning envs [i * num_envs, (i + 1) * num_envs). Envpool's episode bookkeeping, as measured on
+chunks and can resume (`make_train` gives every chunk in one jit, for xla and callback). Seeds
+are vmapped: one pool of num_seeds * num_envs envs, seed i owning envs
+[i * num_envs, (i + 1) * num_envs). Envpool's episode bookkeeping, as measured on
 1.2.5:
 
   * At the step where an episode ends (done = terminated | truncated) envpool returns the true
@@ -359,6 +360,14 @@ def env_interface(config: dict, backend: str = "envpool") -> str:
     return choice
 
 
+def step_shapes(n: int, info: EnvInfo) -> tuple:
+    """Shapes and dtypes of one step's outputs for n envs: (obs, reward, terminated, truncated,
+    raw reward, game over)."""
+    vec = lambda dtype: jax.ShapeDtypeStruct((n,), dtype)  # noqa: E731
+    return (jax.ShapeDtypeStruct((n,) + info.obs_shape, info.obs_dtype), vec(jnp.float32),
+            vec(jnp.bool_), vec(jnp.bool_), vec(jnp.float32), vec(jnp.bool_))
+
+
 def make_env_step(env, config: dict, info: EnvInfo):
     """(handle, step) for all num_seeds * num_envs envs. For xla and callback, step(handle,
     actions) -> (handle, (obs, reward, terminated, truncated, raw reward, game over)) is
@@ -383,9 +392,7 @@ def make_env_step(env, config: dict, info: EnvInfo):
             return handle, (obs,) + unpack(reward, term, trunc, out)
         return handle, step
 
-    vec = lambda dtype: jax.ShapeDtypeStruct((n,), dtype)  # noqa: E731
-    shapes = (jax.ShapeDtypeStruct((n,) + info.obs_shape, info.obs_dtype), vec(jnp.float32),
-              vec(jnp.bool_), vec(jnp.bool_), vec(jnp.float32), vec(jnp.bool_))
+    shapes = step_shapes(n, info)
 
     def host_step(actions):  # owned copies: nothing handed to JAX aliases envpool's memory
         obs, reward, term, trunc, out = env.step(np.asarray(actions))
@@ -759,9 +766,7 @@ def make_trainer(config: dict, log_fn: Callable | None = None) -> Trainer:
         if not host:
             return jax.jit(run_chunk, donate_argnums=0).lower(runner).compile()
         ts, eps, step_keys, learn_key = jit_begin(runner)
-        n, f32 = num_seeds * num_envs, jnp.float32
-        out = (jnp.zeros((n,) + info.obs_shape, info.obs_dtype), jnp.zeros(n, f32),
-               jnp.zeros(n, bool), jnp.zeros(n, bool), jnp.zeros(n, f32), jnp.zeros(n, bool))
+        out = tuple(jnp.zeros(x.shape, x.dtype) for x in step_shapes(num_seeds * num_envs, info))
         jit_act(ts.params, out[0], step_keys, np.int32(0), eps)  # the obs that steps return ...
         q, action = jit_act(ts.params, runner.obs, step_keys, np.int32(0), eps)  # ... the runner's
         _, m = jit_finish(runner, ts, eps, [(action, q, out)] * num_steps, learn_key)

@@ -388,7 +388,8 @@ def test_callback_and_host_interfaces_train_exactly_as_the_xla_one():
     episodes, metrics and parameters as envpool's XLA step (LunarLander's MLP, 2 seeds; the Atari
     outputs of the interfaces are compared above)."""
     steps = ["alg.total_timesteps=512", "num_seeds=2"]
-    assert pqn.env_interface(atari_config()) == ("xla" if jax.default_backend() == "cpu" else "host")
+    on_cpu = jax.default_backend() == "cpu"
+    assert pqn.env_interface(atari_config()) == ("xla" if on_cpu else "host")
     runs = {interface: train_by_chunks(atari_config(*steps, f"env_interface={interface}",
                                                     env="LunarLander-v3"))
             for interface in ("xla", "callback", "host")}
