@@ -7,7 +7,7 @@
 #                     call 2 carries [".whl", ".wpx"]: cp .whl/*.whl .wpx/*.whl /root/stage/ &&
 #   pip install --no-index --no-deps --target /tmp/site /root/stage/*.whl && cp -r .wpx/slim/envpool_assets /tmp/site/
 # For pqn_atari.py alone, one call is enough: after ../shared/device/prepare_wheels.sh, this script
-# also fills .atx/ (54 MB: envpool, its dependencies, hydra, the slim assets); carry [".atx"] and
+# also fills .atx/ (55 MB: envpool, its dependencies incl. gymnasium, hydra, the slim assets); carry [".atx"] and
 #   pip install --no-index --no-deps --target /tmp/site .atx/*.whl && cp -r .atx/slim/envpool_assets /tmp/site/
 set -euo pipefail
 PY=${PYTHON:-python}
@@ -26,6 +26,7 @@ meta=.wpx/slim/envpool_assets/mujoco/myosuite/assets/metadata
 mkdir -p $meta && cp "$site"/envpool_assets_mujoco_large/mujoco/myosuite/assets/metadata/*.json $meta/
 du -sh .epa .wpx
 if ls .whl/hydra_core-*.whl > /dev/null 2>&1; then
-  rm -rf .atx && mkdir -p .atx && cp .epa/*.whl .wpx/*.whl .whl/hydra_core-* .whl/omegaconf-* .whl/antlr4* .atx/ \
+  rm -rf .atx && mkdir -p .atx && cp .epa/*.whl .wpx/*.whl .whl/hydra_core-* .whl/omegaconf-* .whl/antlr4* \
+    .whl/gymnasium-* .whl/farama_notifications-* .atx/ \
     && cp -r .wpx/slim .atx/ && du -sh .atx
 fi
