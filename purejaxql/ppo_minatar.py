@@ -26,6 +26,7 @@ then an evaluation on separate envs), logging and `main`.
 """
 
 import csv
+import functools
 import json
 import time
 from pathlib import Path
@@ -143,10 +144,11 @@ class ActorCritic(nn.Module):
     @nn.compact
     def __call__(self, obs):
         zeros = nn.initializers.zeros
-        a = Torso(self.torso, tuple(self.hidden), self.filters, self.kernel, name="actor")(obs)
+        torso = functools.partial(Torso, self.torso, tuple(self.hidden), self.filters, self.kernel)
+        a = torso(name="actor")(obs)
         logits = nn.Dense(self.num_actions, kernel_init=nn.initializers.orthogonal(0.01),
                           bias_init=zeros, name="actor_head")(a)
-        c = Torso(self.torso, tuple(self.hidden), self.filters, self.kernel, name="critic")(obs)
+        c = torso(name="critic")(obs)
         value = nn.Dense(1, kernel_init=nn.initializers.orthogonal(1.0), bias_init=zeros,
                          name="critic_head")(c)
         return logits, value[..., 0]
