@@ -7,7 +7,7 @@
 #                     call 2 carries [".whl", ".wpx"]: cp .whl/*.whl .wpx/*.whl /root/stage/ &&
 #   pip install --no-index --no-deps --target /tmp/site /root/stage/*.whl && cp -r .wpx/slim/envpool_assets /tmp/site/
 # For pqn_atari.py alone, one call is enough: after ../shared/device/prepare_wheels.sh, this script
-# also fills .atx/ (55 MB: envpool, its dependencies incl. gymnasium, hydra, the slim assets); carry [".atx"] and
+# also fills .atx/ (54 MB: envpool, its dependencies incl. gymnasium, hydra, the slim assets); carry [".atx"] and
 #   pip install --no-index --no-deps --target /tmp/site .atx/*.whl && cp -r .atx/slim/envpool_assets /tmp/site/
 set -euo pipefail
 PY=${PYTHON:-python}
