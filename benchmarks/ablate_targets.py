@@ -5,6 +5,8 @@ Each variant trains `--seeds` vmapped seeds; prints final eval return mean ± st
 
     python benchmarks/ablate_targets.py --env CartpoleSwingup --seeds 4 alg.total_timesteps=10000000
     python benchmarks/ablate_targets.py --pendulum --seeds 8      # CPU: gymnax Pendulum-v1 adapter
+    python benchmarks/ablate_targets.py --variants greedy:terminal,executed:terminal ...  # a subset
+                                        # (one process per variant runs them side by side)
 """
 
 import argparse
@@ -34,8 +36,15 @@ def main():
     p.add_argument("--pendulum", action="store_true")
     p.add_argument("--seeds", type=int, default=4)
     p.add_argument("--out", default=None)
+    p.add_argument("--variants", default=",".join(f"{b}:{t}" for b, t in VARIANTS),
+                   help="comma-separated bootstrap:truncation pairs, e.g. greedy:terminal")
     p.add_argument("overrides", nargs="*")
     args = p.parse_args()
+    variants = [tuple(v.split(":")) for v in args.variants.split(",")]
+    unknown = [":".join(v) for v in variants if v not in VARIANTS]
+    if unknown:
+        p.error(f"unknown variant(s) {unknown}; choose from "
+                f"{[':'.join(v) for v in VARIANTS]}")
     from hydra import compose, initialize_config_dir
     from omegaconf import OmegaConf
 
@@ -48,7 +57,7 @@ def main():
         env = GymnaxPendulum()
         episode_length = env.episode_length
     rows = []
-    for bootstrap, truncation in VARIANTS:
+    for bootstrap, truncation in variants:
         with initialize_config_dir(config_dir=str(pqn.CONFIG_DIR), version_base="1.3"):
             cfg = compose("pqn_playground", overrides=base + args.overrides + [
                 f"alg.bootstrap={bootstrap}", f"alg.truncation={truncation}"])

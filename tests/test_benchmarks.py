@@ -31,6 +31,11 @@ def test_ablate_targets_on_pendulum(tmp_path):
         ("executed", "terminal")]
     assert all(len(r["per_seed"]) == 2 and r["mean"] == r["mean"] for r in rows)
     assert "| greedy | bootstrap |" in stdout
+    run(sys.executable, "benchmarks/ablate_targets.py", "--pendulum", "--seeds", "1",
+        "--variants", "executed:terminal", "--out", str(out), "alg.num_envs=16",
+        "alg.num_steps=8", "alg.num_minibatches=2", "alg.total_timesteps=512", "num_evals=2")
+    assert [(r["bootstrap"], r["truncation"]) for r in json.loads(out.read_text())] == [
+        ("executed", "terminal")]
 
 
 def test_playground_speed_raw_and_end_to_end(tmp_path):
