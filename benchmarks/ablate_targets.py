@@ -1,7 +1,8 @@
 """Measured comparison of the two target choices of pqn_playground.py:
   alg.bootstrap  = greedy   (V(s') = Q(s', pi(s')))  vs  executed  (V(s') = Q(s', a'_executed))
   alg.truncation = bootstrap (bootstrap through time limits from the true final obs)  vs  terminal
-Each variant trains `--seeds` vmapped seeds; prints final eval return mean ± std per variant.
+Each variant trains `--seeds` vmapped seeds through the script's chunk loop, prints every evaluation
+as it arrives and the final eval return mean ± std per variant.
 
     python benchmarks/ablate_targets.py --env CartpoleSwingup --seeds 4 alg.total_timesteps=10000000
     python benchmarks/ablate_targets.py --pendulum --seeds 8      # CPU: gymnax Pendulum-v1 adapter
@@ -66,11 +67,20 @@ def main():
         config["alg"]["total_timesteps"] = int(float(config["alg"]["total_timesteps"]))
         jax.config.update("jax_default_matmul_precision", config["matmul_precision"])
         t = time.time()
-        _, metrics = jax.block_until_ready(jax.jit(pqn.make_train(config, env, episode_length))(
-            config["seed"]))
-        final = np.asarray(metrics["eval_return"])[-1]
+        # the script's own loop: one compiled chunk per evaluation, each printed as it arrives
+        # (a run cut short still shows how far each variant got)
+        trainer = pqn.make_trainer(config, env, episode_length)
+        sizes = trainer.sizes
+        ts = jax.jit(trainer.init)(config["seed"])
+        run_chunk = jax.jit(trainer.run_chunk, donate_argnums=0).lower(ts).compile()
+        for chunk in range(sizes["num_chunks"]):
+            ts, metrics = run_chunk(ts)
+            final = np.asarray(metrics["eval_return"], np.float64)
+            steps = (chunk + 1) * sizes["updates_per_chunk"] * sizes["batch"]
+            print(f"{bootstrap}/{truncation} {steps:.3g} env steps ({time.time() - t:.0f} s): "
+                  f"eval return {[round(x, 1) for x in final.tolist()]}", flush=True)
         rows.append(dict(bootstrap=bootstrap, truncation=truncation, mean=float(final.mean()),
-                         std=float(final.std()), per_seed=final.round(1).tolist(),
+                         std=float(final.std()), per_seed=[round(x, 1) for x in final.tolist()],
                          seconds=time.time() - t))
         print(rows[-1], flush=True)
     task = "Pendulum-v1 (gymnax)" if args.pendulum else args.env
