@@ -70,18 +70,17 @@ def main():
         # the script's own loop: one compiled chunk per evaluation, each printed as it arrives
         # (a run cut short still shows how far each variant got)
         trainer = pqn.make_trainer(config, env, episode_length)
-        sizes = trainer.sizes
         ts = jax.jit(trainer.init)(config["seed"])
         run_chunk = jax.jit(trainer.run_chunk, donate_argnums=0).lower(ts).compile()
-        for chunk in range(sizes["num_chunks"]):
+        for chunk in range(trainer.sizes["num_chunks"]):
             ts, metrics = run_chunk(ts)
             final = np.asarray(metrics["eval_return"], np.float64)
-            steps = (chunk + 1) * sizes["updates_per_chunk"] * sizes["batch"]
+            per_seed = [round(x, 1) for x in final.tolist()]
+            steps = (chunk + 1) * trainer.sizes["updates_per_chunk"] * trainer.sizes["batch"]
             print(f"{bootstrap}/{truncation} {steps:.3g} env steps ({time.time() - t:.0f} s): "
-                  f"eval return {[round(x, 1) for x in final.tolist()]}", flush=True)
+                  f"eval return {per_seed}", flush=True)
         rows.append(dict(bootstrap=bootstrap, truncation=truncation, mean=float(final.mean()),
-                         std=float(final.std()), per_seed=[round(x, 1) for x in final.tolist()],
-                         seconds=time.time() - t))
+                         std=float(final.std()), per_seed=per_seed, seconds=time.time() - t))
         print(rows[-1], flush=True)
     task = "Pendulum-v1 (gymnax)" if args.pendulum else args.env
     print(f"\n{task}, {args.seeds} seeds, {config['alg']['total_timesteps']:.3g} env steps, "

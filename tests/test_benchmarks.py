@@ -31,11 +31,17 @@ def test_ablate_targets_on_pendulum(tmp_path):
         ("executed", "terminal")]
     assert all(len(r["per_seed"]) == 2 and r["mean"] == r["mean"] for r in rows)
     assert "| greedy | bootstrap |" in stdout
-    run(sys.executable, "benchmarks/ablate_targets.py", "--pendulum", "--seeds", "1",
-        "--variants", "executed:terminal", "--out", str(out), "alg.num_envs=16",
-        "alg.num_steps=8", "alg.num_minibatches=2", "alg.total_timesteps=512", "num_evals=2")
-    assert [(r["bootstrap"], r["truncation"]) for r in json.loads(out.read_text())] == [
-        ("executed", "terminal")]
+    # one progress line per evaluation and variant, the last one the row's final return
+    assert sum("env steps (" in line for line in stdout.splitlines()) == 2 * 4
+    stdout = run(sys.executable, "benchmarks/ablate_targets.py", "--pendulum", "--seeds", "1",
+                 "--variants", "executed:terminal", "--out", str(out), "alg.num_envs=16",
+                 "alg.num_steps=8", "alg.num_minibatches=2", "alg.total_timesteps=512",
+                 "num_evals=2")
+    rows = json.loads(out.read_text())
+    assert [(r["bootstrap"], r["truncation"]) for r in rows] == [("executed", "terminal")]
+    progress = [line for line in stdout.splitlines() if "env steps (" in line]
+    assert len(progress) == 2 and progress[-1].startswith("executed/terminal 512 env steps")
+    assert progress[-1].endswith(f"eval return {rows[0]['per_seed']}")
 
 
 def test_playground_speed_raw_and_end_to_end(tmp_path):
