@@ -12,7 +12,7 @@
 set -euo pipefail
 PY=${PYTHON:-python}
 site=$($PY -c "import envpool, os; print(os.path.dirname(os.path.dirname(envpool.__file__)))")
-for d in .epa .wpx .atx; do grep -qx "/$d/" .git/info/exclude 2>/dev/null || echo "/$d/" >> .git/info/exclude; done
+for d in .epa .wpx .atx .ats; do grep -qx "/$d/" .git/info/exclude 2>/dev/null || echo "/$d/" >> .git/info/exclude; done
 rm -rf .epa .wpx && mkdir -p .epa .wpx/slim/envpool_assets
 pip download -q --no-deps --python-version 3.12 --only-binary=:all: --platform manylinux_2_28_x86_64 \
   -d .epa envpool==1.2.5
@@ -30,3 +30,35 @@ if ls .whl/hydra_core-*.whl > /dev/null 2>&1; then
     .whl/gymnasium-* .whl/farama_notifications-* .atx/ \
     && cp -r .wpx/slim .atx/ && du -sh .atx
 fi
+# .ats/ (~6 MB): an Atari-only envpool for calls that also carry .whl (the Playground stack): the same
+# wheel without the other env families (entry.py, which imports every family's registration, keeps
+# only Atari's), its small dependencies and the slim assets. Carry [".whl", ".ats"] and
+#   pip install --no-index --no-deps --target /tmp/site .whl/*.whl .ats/*.whl && cp -r .ats/slim/envpool_assets /tmp/site/
+rm -rf .ats && mkdir -p .ats && cp .wpx/*.whl .ats/ && cp -r .wpx/slim .ats/
+$PY - .epa/envpool-*.whl .ats <<'PY'
+import base64, hashlib, os, sys, zipfile
+src, out = sys.argv[1], sys.argv[2]
+def keep(name):
+    parts = name.split("/")
+    return parts[0] != "envpool" or len(parts) < 3 or parts[1] in ("atari", "python")
+def record_line(name, data):
+    digest = base64.urlsafe_b64encode(hashlib.sha256(data).digest()).rstrip(b"=").decode()
+    return f"{name},sha256={digest},{len(data)}\n".encode()
+with zipfile.ZipFile(src) as zin, zipfile.ZipFile(os.path.join(out, os.path.basename(src)), "w",
+                                                   zipfile.ZIP_DEFLATED) as zout:
+    kept = [i for i in zin.infolist() if keep(i.filename)]
+    files = {}
+    for info in kept:
+        data = zin.read(info)
+        if info.filename == "envpool/entry.py":
+            data = b"".join(l for l in data.splitlines(keepends=True)
+                            if not l.startswith(b"import envpool.") or b"envpool.atari." in l)
+        files[info.filename] = data
+    for info in kept:
+        data = files[info.filename]
+        if info.filename.endswith(".dist-info/RECORD"):  # the remaining files, with their hashes
+            data = b"".join(record_line(n, d) for n, d in files.items() if n != info.filename)
+            data += f"{info.filename},,\n".encode()
+        zout.writestr(info, data)
+PY
+du -sh .ats
