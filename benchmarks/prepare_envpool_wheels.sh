@@ -9,6 +9,7 @@
 # For pqn_atari.py alone, one call is enough: after ../shared/device/prepare_wheels.sh, this script
 # also fills .atx/ (54 MB: envpool, its dependencies incl. gymnasium, hydra, the slim assets); carry [".atx"] and
 #   pip install --no-index --no-deps --target /tmp/site .atx/*.whl && cp -r .atx/slim/envpool_assets /tmp/site/
+# To run Atari and Playground jobs in one call, .ats/ (below) holds an Atari-only envpool (6 MB).
 set -euo pipefail
 PY=${PYTHON:-python}
 site=$($PY -c "import envpool, os; print(os.path.dirname(os.path.dirname(envpool.__file__)))")
