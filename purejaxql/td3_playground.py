@@ -535,6 +535,11 @@ def schedule_sizes(config: dict) -> dict:
 def seed_keys(seed, num_seeds: int):
     """One PRNG key per vmapped seed. Seed i of a `num_seeds` run is labelled `seed + i` in the
     metrics and trains from PRNGKey(seed + i), exactly as the single run `seed=seed+i` does."""
+    if jnp.ndim(seed) != 0 or not jnp.issubdtype(jnp.result_type(seed), jnp.integer):
+        # a PRNG key (as purejaxrl's train takes) would broadcast into extra seeds unnoticed
+        raise TypeError(f"train(seed) takes one integer seed, e.g. train(0), but got a "
+                        f"{jnp.result_type(seed)}{list(jnp.shape(seed))} value (the PRNG keys are "
+                        f"made inside, one per seed).")
     return jax.vmap(jax.random.PRNGKey)(seed + jnp.arange(num_seeds))
 
 

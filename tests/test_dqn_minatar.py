@@ -439,11 +439,11 @@ LEARN = ["alg.num_envs=64", "alg.num_steps=4", "alg.num_grad_steps=8", "alg.batc
 def test_learns_breakout_far_better_than_random():
     random_return = random_policy_return()
     config = compose(config_name="dqn_minatar", overrides=LEARN)
-    _, metrics = jax.jit(dqn.make_train(config))(jax.random.PRNGKey(0))
+    _, metrics = jax.jit(dqn.make_train(config))(0)
     learned = float(np.asarray(metrics["eval_return"])[-1, 0])
     assert random_return < 1.5
-    # measured on 2 CPU cores: random 0.2-0.5; learned 9.0, 6.6, 4.9 after 200k steps
-    # (PRNGKey 0, 1, 2)
+    # measured on 2 CPU cores: random 0.2-0.5; learned 6.0, 9.0, 5.6, 6.4 after 200k steps
+    # (seeds 0-3, vmapped in one run)
     assert learned > 4 * random_return + 2.0, (learned, random_return)
 
 

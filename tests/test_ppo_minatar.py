@@ -353,7 +353,7 @@ def test_several_seeds_of_the_preset_network_train_on_cpu_without_deadlock():
         "c = compose(config_name='ppo_minatar', overrides=['alg.num_envs=8', 'alg.num_steps=4', "
         "'alg.num_minibatches=2', 'alg.num_epochs=1', 'alg.num_eval_envs=4', "
         "'alg.total_timesteps=64', 'num_evals=1', 'num_seeds=2']); "
-        "ts, m = jax.block_until_ready(jax.jit(ppo.make_train(c))(jax.random.PRNGKey(0))); "
+        "ts, m = jax.block_until_ready(jax.jit(ppo.make_train(c))(0)); "
         "print('shape', m['eval_return'].shape)")
     result = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True,
                             text=True, timeout=240)
@@ -383,11 +383,11 @@ LEARN = ["alg.num_envs=64", "alg.num_steps=32", "alg.num_eval_envs=32",
 def test_learns_breakout_far_better_than_random():
     random_return = random_policy_return()
     config = compose(config_name="ppo_minatar", overrides=LEARN)
-    _, metrics = jax.jit(ppo.make_train(config))(jax.random.PRNGKey(0))
+    _, metrics = jax.jit(ppo.make_train(config))(0)
     learned = float(np.asarray(metrics["eval_return"])[-1, 0])
     assert random_return < 1.5
-    # measured on 2 CPU cores: random 0.2-0.5; learned 12.7, 6.8, 6.3, 13.3 after 200k steps
-    # (PRNGKey 0-3), with the preset's hyperparameters and 32-step rollouts
+    # measured on 2 CPU cores: random 0.2-0.5; learned 8.3, 6.7, 6.5, 6.4 after 200k steps
+    # (seeds 0-3, vmapped in one run), with the preset's hyperparameters and 32-step rollouts
     assert learned > 4 * random_return + 2.0, (learned, random_return)
 
 

@@ -396,10 +396,11 @@ def random_policy_return(game="Breakout-MinAtar", episodes=64):
 def test_learns_breakout_far_better_than_random():
     random_return = random_policy_return()
     config = compose(config_name="pqn_minatar", overrides=LEARN)
-    _, metrics = jax.jit(pqn.make_train(config))(jax.random.PRNGKey(0))
+    _, metrics = jax.jit(pqn.make_train(config))(0)
     learned = float(np.asarray(metrics["eval_return"])[-1, 0])
     assert random_return < 1.5
-    # measured on 2 CPU cores: random 0.2-0.5; learned 6.4-13.6 after 200k steps (seeds 0-3)
+    # measured on 2 CPU cores: random 0.2-0.5; learned 6.5, 7.7, 7.0, 7.6 after 200k steps
+    # (seeds 0-3, vmapped in one run)
     assert learned > 4 * random_return + 2.0, (learned, random_return)
 
 

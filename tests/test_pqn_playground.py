@@ -368,7 +368,7 @@ def test_every_dm_control_task_loads_and_trains(task):
                                 "alg.num_minibatches=2", "alg.num_epochs=1", "alg.total_timesteps=32",
                                 "alg.actor_hidden=[16]", "alg.critic_hidden=[16]",
                                 "alg.num_eval_envs=2", "num_evals=1"])
-    ts, metrics = jax.jit(pqn.make_train(config))(jax.random.PRNGKey(0))
+    ts, metrics = jax.jit(pqn.make_train(config))(0)
     for key in ("critic_loss", "actor_loss", "eval_return"):
         assert np.isfinite(np.asarray(metrics[key])).all(), key
     assert int(ts.update[0]) == 2
