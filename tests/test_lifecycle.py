@@ -182,13 +182,13 @@ def test_resume_run_dir_shorthand_trains_with_the_runs_own_config(tmp_path):
 
 def test_checkpoint_restores_the_train_state(full_run):
     trainer = pqn.make_trainer(compose(overrides=PENDULUM), **ENV)
-    template = jax.eval_shape(trainer.init, jax.random.PRNGKey(5))
+    template = jax.eval_shape(trainer.init, 5)
     ts, meta = pqn.load_checkpoint(full_run, template)
     assert meta["chunks_done"] == 6 and meta["update"] == 12
     assert jax.tree.structure(ts) == jax.tree.structure(template)
     assert ts.obs_stats["actor"].mean.shape == (2, 3)  # 2 seeds, Pendulum's 3 observations
     small = compose(overrides=PENDULUM + ["alg.actor_hidden=[16,16]"])
-    template = jax.eval_shape(pqn.make_trainer(small, **ENV).init, jax.random.PRNGKey(5))
+    template = jax.eval_shape(pqn.make_trainer(small, **ENV).init, 5)
     with pytest.raises(pqn.ConfigError, match="does not fit this config"):
         pqn.load_checkpoint(full_run, template)
 

@@ -125,14 +125,14 @@ def test_resume_without_checkpoint_says_so(tmp_path):
 
 
 def test_checkpoint_restores_the_train_state_and_rejects_another_config(full_run):
-    template = jax.eval_shape(pqn.make_trainer(config_of()).init, jax.random.PRNGKey(5))
+    template = jax.eval_shape(pqn.make_trainer(config_of()).init, 5)
     ts, meta = pqn.load_checkpoint(full_run, template)
     assert meta["chunks_done"] == 6 and meta["update"] == 12
     assert jax.tree.structure(ts) == jax.tree.structure(template)
     assert ts.env_state.obs.shape == (2, 8, 10, 10, 4)  # seeds, envs, Breakout's observation
     small = pqn.make_trainer(config_of("alg.hidden=8")).init
     with pytest.raises(pqn.ConfigError, match="does not fit this config"):
-        pqn.load_checkpoint(full_run, jax.eval_shape(small, jax.random.PRNGKey(5)))
+        pqn.load_checkpoint(full_run, jax.eval_shape(small, 5))
 
 
 def test_eval_mode_reports_each_seed(full_run):

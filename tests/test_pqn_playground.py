@@ -280,7 +280,7 @@ def pendulum_returns(overrides, seed=0):
     config = compose(overrides=PENDULUM + overrides)
     env = GymnaxPendulum()
     ts, metrics = jax.jit(pqn.make_train(config, env=env, episode_length=env.episode_length))(
-        jax.random.PRNGKey(seed))
+        seed)
     return np.asarray(metrics["eval_return"])[:, 0], metrics
 
 
