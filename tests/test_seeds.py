@@ -60,4 +60,5 @@ def test_train_refuses_a_prng_key_and_traces_an_integer_seed(script):
     with pytest.raises(TypeError, match=r"^train\(seed\) takes one integer seed"):
         jax.eval_shape(train, jax.random.PRNGKey(0))
     _, metrics = jax.eval_shape(train, 0)
-    assert {leaf.shape[1] for leaf in jax.tree.leaves(metrics)} == {1}  # one seed, not two
+    # every metric is [log points, seeds]: one log point (the tiny budget) and one seed, not two
+    assert {leaf.shape[:2] for leaf in jax.tree.leaves(metrics)} == {(1, 1)}
