@@ -2,7 +2,9 @@
   alg.bootstrap  = greedy   (V(s') = Q(s', pi(s')))  vs  executed  (V(s') = Q(s', a'_executed))
   alg.truncation = bootstrap (bootstrap through time limits from the true final obs)  vs  terminal
 Each variant trains `--seeds` vmapped seeds through the script's chunk loop, prints every evaluation
-as it arrives and the final eval return mean ± std per variant.
+as it arrives, the final eval return mean ± std per variant, and the per-seed mean of the last
+`--late` evaluations (mean ± standard error over seeds): one evaluation is noisy, and a seed that
+dips at the very end weighs less in the late mean.
 
     python benchmarks/ablate_targets.py --env CartpoleSwingup --seeds 4 alg.total_timesteps=10000000
     python benchmarks/ablate_targets.py --pendulum --seeds 8      # CPU: gymnax Pendulum-v1 adapter
@@ -37,10 +39,13 @@ def main():
     p.add_argument("--pendulum", action="store_true")
     p.add_argument("--seeds", type=int, default=4)
     p.add_argument("--out", default=None)
+    p.add_argument("--late", type=int, default=3, help="evaluations averaged for the late mean")
     p.add_argument("--variants", default=",".join(f"{b}:{t}" for b, t in VARIANTS),
                    help="comma-separated bootstrap:truncation pairs, e.g. greedy:terminal")
     p.add_argument("overrides", nargs="*")
     args = p.parse_args()
+    if args.late < 1:
+        p.error("--late must be at least 1 (the number of last evaluations to average)")
     variants = [tuple(v.split(":")) for v in args.variants.split(",")]
     unknown = [":".join(v) for v in variants if v not in VARIANTS]
     if unknown:
@@ -72,22 +77,34 @@ def main():
         trainer = pqn.make_trainer(config, env, episode_length)
         ts = jax.jit(trainer.init)(config["seed"])
         run_chunk = jax.jit(trainer.run_chunk, donate_argnums=0).lower(ts).compile()
+        history, raw = [], []  # per evaluation: per-seed eval returns (rounded, and as computed)
         for chunk in range(trainer.sizes["num_chunks"]):
             ts, metrics = run_chunk(ts)
             final = np.asarray(metrics["eval_return"], np.float64)
             per_seed = [round(x, 1) for x in final.tolist()]
+            history.append(per_seed)
+            raw.append(final)
             steps = (chunk + 1) * trainer.sizes["updates_per_chunk"] * trainer.sizes["batch"]
             print(f"{bootstrap}/{truncation} {steps:.3g} env steps ({time.time() - t:.0f} s): "
                   f"eval return {per_seed}", flush=True)
+        last = raw[-args.late:]
+        late = np.mean(last, axis=0)  # per seed
+        late_se = float(late.std(ddof=1) / np.sqrt(len(late))) if len(late) > 1 else float("nan")
         rows.append(dict(bootstrap=bootstrap, truncation=truncation, mean=float(final.mean()),
-                         std=float(final.std()), per_seed=per_seed, seconds=time.time() - t))
+                         std=float(final.std()), per_seed=per_seed, late_evals=len(last),
+                         late_mean=float(late.mean()), late_se=late_se,
+                         late_per_seed=[round(x, 1) for x in late.tolist()], history=history,
+                         seconds=time.time() - t))
         print(rows[-1], flush=True)
     task = "Pendulum-v1 (gymnax)" if args.pendulum else args.env
     print(f"\n{task}, {args.seeds} seeds, {config['alg']['total_timesteps']:.3g} env steps, "
           f"device {jax.devices()[0].device_kind}")
-    print("| bootstrap | truncation | final eval return (mean ± std) |\n|---|---|---|")
+    k = rows[-1]["late_evals"]
+    print(f"| bootstrap | truncation | final eval return (mean ± std) | mean of the last {k} "
+          "evals (mean ± s.e.) |\n|---|---|---|---|")
     for r in rows:
-        print(f"| {r['bootstrap']} | {r['truncation']} | {r['mean']:.1f} ± {r['std']:.1f} |")
+        print(f"| {r['bootstrap']} | {r['truncation']} | {r['mean']:.1f} ± {r['std']:.1f} | "
+              f"{r['late_mean']:.1f} ± {r['late_se']:.1f} |")
     if args.out:
         Path(args.out).write_text(json.dumps(rows, indent=2))
 

@@ -7,6 +7,7 @@ import os
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 from conftest import ROOT
 
@@ -30,6 +31,12 @@ def test_ablate_targets_on_pendulum(tmp_path):
         ("greedy", "bootstrap"), ("executed", "bootstrap"), ("greedy", "terminal"),
         ("executed", "terminal")]
     assert all(len(r["per_seed"]) == 2 and r["mean"] == r["mean"] for r in rows)
+    # the late mean averages each seed over the last evaluations (here both of the two)
+    for r in rows:
+        assert len(r["history"]) == 2 and r["history"][-1] == r["per_seed"]
+        assert r["late_evals"] == 2
+        assert r["late_per_seed"] == pytest.approx(np.mean(r["history"], axis=0), abs=0.11)
+        assert r["late_mean"] == pytest.approx(np.mean(r["late_per_seed"]), abs=0.11)
     assert "| greedy | bootstrap |" in stdout
     # one progress line per evaluation and variant, the last one the row's final return
     assert sum("env steps (" in line for line in stdout.splitlines()) == 2 * 4
