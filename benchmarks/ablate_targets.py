@@ -3,8 +3,9 @@
   alg.truncation = bootstrap (bootstrap through time limits from the true final obs)  vs  terminal
 Each variant trains `--seeds` vmapped seeds through the script's chunk loop, prints every evaluation
 as it arrives, the final eval return mean ± std per variant, and the per-seed mean of the last
-`--late` evaluations (mean ± standard error over seeds): one evaluation is noisy, and a seed that
-dips at the very end weighs less in the late mean.
+`--late` evaluations (mean ± standard error over seeds; one evaluation is noisy, and a seed that
+dips at the very end weighs less in the late mean), with its difference to the first variant's,
+paired by seed.
 
     python benchmarks/ablate_targets.py --env CartpoleSwingup --seeds 4 alg.total_timesteps=10000000
     python benchmarks/ablate_targets.py --pendulum --seeds 8      # CPU: gymnax Pendulum-v1 adapter
@@ -31,6 +32,16 @@ PENDULUM = ["alg.num_envs=64", "alg.num_steps=16", "alg.num_minibatches=8",
             "alg.actor_hidden=[64,64]", "alg.critic_hidden=[128,128]", "alg.num_eval_envs=32",
             "alg.lr_start=1e-3", "alg.lr_end=1e-4", "alg.gamma=0.95", "alg.normalize_reward=true",
             "alg.total_timesteps=200000", "num_evals=4"]
+
+
+def rounded(x):
+    return [round(v, 1) for v in x.tolist()]
+
+
+def mean_se(x):
+    """Mean and standard error of the mean over seeds (nan for a single seed)."""
+    se = x.std(ddof=1) / np.sqrt(len(x)) if len(x) > 1 else float("nan")
+    return float(x.mean()), float(se)
 
 
 def main():
@@ -62,7 +73,7 @@ def main():
 
         env = GymnaxPendulum()
         episode_length = env.episode_length
-    rows = []
+    rows, lates = [], []
     for bootstrap, truncation in variants:
         with initialize_config_dir(config_dir=str(pqn.CONFIG_DIR), version_base="1.3"):
             cfg = compose("pqn_playground", overrides=base + args.overrides + [
@@ -77,34 +88,37 @@ def main():
         trainer = pqn.make_trainer(config, env, episode_length)
         ts = jax.jit(trainer.init)(config["seed"])
         run_chunk = jax.jit(trainer.run_chunk, donate_argnums=0).lower(ts).compile()
-        history, raw = [], []  # per evaluation: per-seed eval returns (rounded, and as computed)
+        evals = []  # one array of per-seed eval returns per evaluation
         for chunk in range(trainer.sizes["num_chunks"]):
             ts, metrics = run_chunk(ts)
-            final = np.asarray(metrics["eval_return"], np.float64)
-            per_seed = [round(x, 1) for x in final.tolist()]
-            history.append(per_seed)
-            raw.append(final)
+            evals.append(np.asarray(metrics["eval_return"], np.float64))
             steps = (chunk + 1) * trainer.sizes["updates_per_chunk"] * trainer.sizes["batch"]
             print(f"{bootstrap}/{truncation} {steps:.3g} env steps ({time.time() - t:.0f} s): "
-                  f"eval return {per_seed}", flush=True)
-        last = raw[-args.late:]
-        late = np.mean(last, axis=0)  # per seed
-        late_se = float(late.std(ddof=1) / np.sqrt(len(late))) if len(late) > 1 else float("nan")
+                  f"eval return {rounded(evals[-1])}", flush=True)
+        final, late = evals[-1], np.mean(evals[-args.late:], axis=0)  # late: per seed
+        lates.append(late)
+        # seeds are paired across variants (seed i starts from the same PRNG key in each), so
+        # the difference to the first variant is taken seed by seed
+        diff, diff_se = mean_se(late - lates[0]) if len(lates) > 1 else (None, None)
+        late_mean, late_se = mean_se(late)
         rows.append(dict(bootstrap=bootstrap, truncation=truncation, mean=float(final.mean()),
-                         std=float(final.std()), per_seed=per_seed, late_evals=len(last),
-                         late_mean=float(late.mean()), late_se=late_se,
-                         late_per_seed=[round(x, 1) for x in late.tolist()], history=history,
-                         seconds=time.time() - t))
+                         std=float(final.std()), per_seed=rounded(final),
+                         late_evals=len(evals[-args.late:]), late_mean=late_mean,
+                         late_se=late_se, late_per_seed=rounded(late),
+                         late_diff=diff, late_diff_se=diff_se,
+                         history=[rounded(e) for e in evals], seconds=time.time() - t))
         print(rows[-1], flush=True)
     task = "Pendulum-v1 (gymnax)" if args.pendulum else args.env
     print(f"\n{task}, {args.seeds} seeds, {config['alg']['total_timesteps']:.3g} env steps, "
           f"device {jax.devices()[0].device_kind}")
-    k = rows[-1]["late_evals"]
-    print(f"| bootstrap | truncation | final eval return (mean ± std) | mean of the last {k} "
-          "evals (mean ± s.e.) |\n|---|---|---|---|")
+    first = "/".join(variants[0])
+    print(f"| bootstrap | truncation | final eval return (mean ± std) | mean of the last "
+          f"{rows[-1]['late_evals']} evals (mean ± s.e.) | minus {first}'s, paired by seed "
+          "(mean ± s.e.) |\n|---|---|---|---|---|")
     for r in rows:
+        diff = "" if r["late_diff"] is None else f"{r['late_diff']:+.1f} ± {r['late_diff_se']:.1f}"
         print(f"| {r['bootstrap']} | {r['truncation']} | {r['mean']:.1f} ± {r['std']:.1f} | "
-              f"{r['late_mean']:.1f} ± {r['late_se']:.1f} |")
+              f"{r['late_mean']:.1f} ± {r['late_se']:.1f} | {diff} |")
     if args.out:
         Path(args.out).write_text(json.dumps(rows, indent=2))
 

@@ -31,24 +31,38 @@ def test_ablate_targets_on_pendulum(tmp_path):
         ("greedy", "bootstrap"), ("executed", "bootstrap"), ("greedy", "terminal"),
         ("executed", "terminal")]
     assert all(len(r["per_seed"]) == 2 and r["mean"] == r["mean"] for r in rows)
-    # the late mean averages each seed over the last evaluations (here both of the two)
-    for r in rows:
+    # the late mean averages each seed over the last evaluations (here both of the two: --late
+    # defaults to 3), and each variant's is compared with the first's seed by seed
+    late0 = np.mean(rows[0]["history"], axis=0)
+    for i, r in enumerate(rows):
         assert len(r["history"]) == 2 and r["history"][-1] == r["per_seed"]
-        assert r["late_evals"] == 2
-        assert r["late_per_seed"] == pytest.approx(np.mean(r["history"], axis=0), abs=0.11)
-        assert r["late_mean"] == pytest.approx(np.mean(r["late_per_seed"]), abs=0.11)
+        late = np.mean(r["history"], axis=0)
+        assert r["late_evals"] == 2 and r["late_per_seed"] == pytest.approx(late, abs=0.11)
+        assert r["late_mean"] == pytest.approx(late.mean(), abs=0.11)
+        assert r["late_se"] == pytest.approx(late.std(ddof=1) / np.sqrt(2), abs=0.11)
+        if i == 0:
+            assert r["late_diff"] is None
+        else:
+            assert r["late_diff"] == pytest.approx((late - late0).mean(), abs=0.11)
+            assert r["late_diff_se"] == pytest.approx((late - late0).std(ddof=1) / np.sqrt(2),
+                                                      abs=0.11)
     assert "| greedy | bootstrap |" in stdout
     # one progress line per evaluation and variant, the last one the row's final return
     assert sum("env steps (" in line for line in stdout.splitlines()) == 2 * 4
     stdout = run(sys.executable, "benchmarks/ablate_targets.py", "--pendulum", "--seeds", "1",
-                 "--variants", "executed:terminal", "--out", str(out), "alg.num_envs=16",
-                 "alg.num_steps=8", "alg.num_minibatches=2", "alg.total_timesteps=512",
-                 "num_evals=2")
+                 "--variants", "executed:terminal", "--late", "1", "--out", str(out),
+                 "alg.num_envs=16", "alg.num_steps=8", "alg.num_minibatches=2",
+                 "alg.total_timesteps=512", "num_evals=2")
     rows = json.loads(out.read_text())
     assert [(r["bootstrap"], r["truncation"]) for r in rows] == [("executed", "terminal")]
     progress = [line for line in stdout.splitlines() if "env steps (" in line]
     assert len(progress) == 2 and progress[-1].startswith("executed/terminal 512 env steps")
     assert progress[-1].endswith(f"eval return {rows[0]['per_seed']}")
+    # --late 1: the late mean is the final evaluation
+    assert rows[0]["late_evals"] == 1 and rows[0]["late_per_seed"] == rows[0]["per_seed"]
+    bad = subprocess.run([sys.executable, "benchmarks/ablate_targets.py", "--late", "0"], cwd=ROOT,
+                         capture_output=True, text=True, timeout=300)
+    assert bad.returncode != 0 and "--late must be at least 1" in bad.stderr
 
 
 def test_playground_speed_raw_and_end_to_end(tmp_path):
