@@ -1,13 +1,15 @@
 """Compare training runs: final-return table, per-domain IQM (rliable-style) and learning curves.
 
     python -m purejaxql.compare runs/pqn_playground runs/other_algo/CheetahRun/... --out report \
-        [--max-score CheetahRun=1000] [--label runs/other_algo=MyAlgo]
+        [--max-score CheetahRun=1000] [--label runs/other_algo=MyAlgo] [--late 3]
 
 Each argument is a run directory written by a training script (config.yaml, metrics.csv,
 summary.json; one metrics row per evaluation point per seed) or a folder above such directories.
 Writes report.md (mean final return with a 95% percentile-bootstrap CI over seeds per task and
 algorithm; IQM of max-normalised final scores per domain with stratified-bootstrap 95% CIs) and
 curves_<task>.png (mean eval return +- 95% CI vs env steps and vs wall-clock seconds).
+A seed's score is its last evaluation, or with --late K the mean of its last K evaluations: one
+evaluation is noisy, and a seed that dips at the very end then weighs less.
 """
 from __future__ import annotations
 
@@ -105,13 +107,17 @@ def load_runs(paths, labels: dict | None = None) -> list[dict]:
     return runs
 
 
-def final_returns(runs) -> dict:
-    """(task, algorithm) -> array of each seed's eval_return at its last metrics row."""
+def final_returns(runs, late: int = 1) -> dict:
+    """(task, algorithm) -> array of each seed's mean eval_return over its last `late` metrics
+    rows (late=1: the final evaluation; a seed with fewer rows averages all it has)."""
+    if late < 1:
+        raise ValueError(f"late must be at least 1 (evaluations averaged per seed), got {late}")
     out = defaultdict(list)
     for run in runs:
         m = run["metrics"]
         for seed in dict.fromkeys(m["seed"]):  # seeds in order of appearance
-            out[run["task"], run["algorithm"]].append(m["eval_return"][m["seed"] == seed][-1])
+            returns = m["eval_return"][m["seed"] == seed]
+            out[run["task"], run["algorithm"]].append(returns[-late:].mean())
     return {k: np.array(v) for k, v in out.items()}
 
 
@@ -149,18 +155,20 @@ def max_scores(runs, finals, overrides: dict | None = None) -> dict:
     return out
 
 
-def write_report(runs, out_dir, max_score: dict | None = None) -> Path:
+def write_report(runs, out_dir, max_score: dict | None = None, late: int = 1) -> Path:
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    finals = final_returns(runs)
+    finals = final_returns(runs, late)
     maxes = max_scores(runs, finals, max_score)
     domains = {r["task"]: r["domain"] for r in runs}
-    lines = ["# Run comparison", "", "## Final eval return (mean and 95% bootstrap CI over seeds)",
+    what = "Final eval return" if late == 1 else f"Mean of each seed's last {late} eval returns"
+    lines = ["# Run comparison", "", f"## {what} (mean and 95% bootstrap CI over seeds)",
              "", "| task | algorithm | mean | 95% CI | seeds |", "|---|---|---|---|---|"]
     for (task, alg), v in sorted(finals.items()):
         lo, hi = bootstrap_ci(v)
         lines.append(f"| {task} | {alg} | {v.mean():.2f} | [{lo:.2f}, {hi:.2f}] | {len(v)} |")
-    lines += ["", "## IQM of max-normalised final return per domain (stratified-bootstrap 95% CI)",
+    score = "final return" if late == 1 else f"mean of the last {late} eval returns"
+    lines += ["", f"## IQM of max-normalised {score} per domain (stratified-bootstrap 95% CI)",
               "", "| domain | algorithm | IQM | 95% CI | tasks | scores |", "|---|---|---|---|---|---|"]
     by_group = defaultdict(dict)
     for (task, alg), v in finals.items():
@@ -242,7 +250,12 @@ def main(argv=None):
     parser.add_argument("--out", required=True, help="report directory")
     parser.add_argument("--max-score", action="append", metavar="TASK=VALUE")
     parser.add_argument("--label", action="append", metavar="DIR=NAME")
+    parser.add_argument("--late", type=int, default=1, metavar="K",
+                        help="score each seed by the mean of its last K evaluations (default 1)")
     args = parser.parse_args(argv)
+    if args.late < 1:
+        raise SystemExit(f"--late must be at least 1 (the number of last evaluations averaged per "
+                         f"seed), got {args.late}.")
     try:
         max_score = {k: float(v) for k, v in _pairs(args.max_score, "max-score").items()}
     except ValueError as e:
@@ -250,7 +263,7 @@ def main(argv=None):
     runs = load_runs(args.runs, _pairs(args.label, "label"))
     if not runs:
         raise SystemExit("The metrics.csv files found hold no rows.")
-    report = write_report(runs, args.out, max_score)
+    report = write_report(runs, args.out, max_score, args.late)
     pngs = plot_curves(runs, args.out)
     print(f"{len(runs)} run dir(s); wrote {report} and {len(pngs)} curve plot(s) in {args.out}")
 

@@ -143,3 +143,37 @@ def test_cli_on_parent_folder(tree, tmp_path):
     assert "| CheetahRun | MySAC | 300.00 |" in text
     assert "| Breakout-MinAtar | pqn_minatar | 6.00 |" in text
     assert (out / "curves_CheetahRun.png").stat().st_size > 0
+
+
+def test_late_mean_per_seed(tmp_path):
+    """--late K scores each seed by the mean of its last K evaluations (a plain loop as reference)."""
+    rng = np.random.default_rng()
+    curves = {s: rng.normal(100, 50, size=7).round(3).tolist() for s in range(4)}
+    runs = compare.load_runs([make_run(tmp_path / "r", {"name": "CheetahRun"}, curves)])
+    for late in (1, 3, 7, 20):  # 20 > evaluations: a seed averages all it has
+        expected = []
+        for returns in curves.values():
+            tail = returns[max(0, len(returns) - late):]
+            expected.append(sum(tail) / len(tail))
+        (got,) = compare.final_returns(runs, late).values()
+        np.testing.assert_allclose(got, expected, rtol=1e-6)
+    with pytest.raises(ValueError, match="at least 1"):
+        compare.final_returns(runs, 0)
+    text = compare.write_report(runs, tmp_path / "report", late=3).read_text()
+    mean3 = np.mean([np.mean(c[-3:]) for c in curves.values()])
+    assert "## Mean of each seed's last 3 eval returns" in text
+    assert f"| CheetahRun | {runs[0]['algorithm']} | {mean3:.2f} |" in text
+    assert "IQM of max-normalised mean of the last 3 eval returns" in text
+
+
+def test_cli_late(tree, tmp_path):
+    def cli(*extra):
+        return subprocess.run([sys.executable, "-m", "purejaxql.compare", str(tree / "other"),
+                               "--out", str(tmp_path / "late"), *extra],
+                              cwd=ROOT, capture_output=True, text=True, timeout=120)
+    result = cli("--late", "2")
+    assert result.returncode == 0, result.stderr
+    # sac seeds: mean(50, 250) = 150 and mean(60, 350) = 205 -> 177.5
+    assert "| CheetahRun | sac | 177.50 |" in (tmp_path / "late" / "report.md").read_text()
+    result = cli("--late", "0")
+    assert result.returncode != 0 and "--late must be at least 1" in result.stderr
