@@ -2,8 +2,8 @@
   alg.bootstrap  = greedy   (V(s') = Q(s', pi(s')))  vs  executed  (V(s') = Q(s', a'_executed))
   alg.truncation = bootstrap (bootstrap through time limits from the true final obs)  vs  terminal
 Each variant trains `--seeds` vmapped seeds through the script's chunk loop, prints every evaluation
-as it arrives, the final eval return mean ± std per variant, and the per-seed mean of the last
-`--late` evaluations (mean ± standard error over seeds; one evaluation is noisy, and a seed that
+as it arrives (and rewrites `--out` after each, so a run cut short keeps what it did), the final
+eval return mean ± std per variant, and the per-seed mean of the last `--late` evaluations (mean ± standard error over seeds; one evaluation is noisy, and a seed that
 dips at the very end weighs less in the late mean), with its difference to the first variant's,
 paired by seed.
 
@@ -11,6 +11,8 @@ paired by seed.
     python benchmarks/ablate_targets.py --pendulum --seeds 8      # CPU: gymnax Pendulum-v1 adapter
     python benchmarks/ablate_targets.py --variants greedy:terminal,executed:terminal ...  # a subset
                                         # (one process per variant runs them side by side)
+    python benchmarks/ablate_targets.py --combine a.json b.json ...  # one table from such runs'
+                                        # --out files (paired with the first file's first variant)
 """
 
 import argparse
@@ -44,6 +46,59 @@ def mean_se(x):
     return float(x.mean()), float(se)
 
 
+def summarise(rows, late):
+    """Fill each row's late mean (per seed: the mean of its last `late` evaluations, from its
+    `history`) and its difference to the first row's, paired by seed: seed i starts from the same
+    PRNG key in every variant, so the difference is taken seed by seed."""
+    first = None
+    for r in rows:
+        evals = np.asarray(r["history"], np.float64)[-late:]  # [evaluations, seeds]
+        per_seed = evals.mean(axis=0)
+        first = per_seed if first is None else first
+        if len(per_seed) != len(first):
+            raise SystemExit(f"{r['bootstrap']}/{r['truncation']} has {len(per_seed)} seeds and the "
+                             f"first variant {len(first)}: paired differences need the same seeds.")
+        late_mean, late_se = mean_se(per_seed)
+        diff, diff_se = mean_se(per_seed - first) if r is not rows[0] else (None, None)
+        r.update(late_evals=len(evals), late_mean=late_mean, late_se=late_se,
+                 late_per_seed=rounded(per_seed), late_diff=diff, late_diff_se=diff_se)
+    return rows
+
+
+def print_table(rows):
+    r0 = rows[0]
+    print(f"\n{r0.get('task')}, {len(r0['per_seed'])} seeds, {r0.get('env_steps', float('nan')):.3g} "
+          f"env steps, device {r0.get('device')}")
+    first = f"{r0['bootstrap']}/{r0['truncation']}"
+    print(f"| bootstrap | truncation | final eval return (mean ± std) | mean of the last "
+          f"{rows[-1]['late_evals']} evals (mean ± s.e.) | minus {first}'s, paired by seed "
+          "(mean ± s.e.) |\n|---|---|---|---|---|")
+    for r in rows:
+        diff = "" if r["late_diff"] is None else f"{r['late_diff']:+.1f} ± {r['late_diff_se']:.1f}"
+        print(f"| {r['bootstrap']} | {r['truncation']} | {r['mean']:.1f} ± {r['std']:.1f} | "
+              f"{r['late_mean']:.1f} ± {r['late_se']:.1f} | {diff} |")
+
+
+def combine(paths, late, out):
+    """One table from several runs' --out files (e.g. one process per variant, side by side)."""
+    rows = [r for path in paths for r in json.loads(Path(path).read_text())]
+    if not rows:
+        raise SystemExit("The --combine files hold no variants.")
+    n = min(len(r["history"]) for r in rows)
+    if any(len(r["history"]) != n for r in rows):  # a run cut short: compare at equal env steps
+        for r in rows:
+            steps_per_eval = r["env_steps"] / len(r["history"])
+            r["history"] = r["history"][:n]
+            final = np.asarray(r["history"][-1], np.float64)
+            r.update(env_steps=int(steps_per_eval * n), mean=float(final.mean()),
+                     std=float(final.std()), per_seed=rounded(final))
+        print(f"Not every variant finished: compared at the first {n} evaluations "
+              f"({rows[0]['env_steps']:.3g} env steps), which every variant reached.")
+    print_table(summarise(rows, late))
+    if out:
+        Path(out).write_text(json.dumps(rows, indent=2))
+
+
 def main():
     p = argparse.ArgumentParser()
     p.add_argument("--env", default="CartpoleSwingup")
@@ -53,10 +108,14 @@ def main():
     p.add_argument("--late", type=int, default=3, help="evaluations averaged for the late mean")
     p.add_argument("--variants", default=",".join(f"{b}:{t}" for b, t in VARIANTS),
                    help="comma-separated bootstrap:truncation pairs, e.g. greedy:terminal")
+    p.add_argument("--combine", nargs="+", metavar="JSON",
+                   help="print one table from earlier runs' --out files instead of training")
     p.add_argument("overrides", nargs="*")
     args = p.parse_args()
     if args.late < 1:
         p.error("--late must be at least 1 (the number of last evaluations to average)")
+    if args.combine:
+        return combine(args.combine, args.late, args.out)
     variants = [tuple(v.split(":")) for v in args.variants.split(",")]
     unknown = [":".join(v) for v in variants if v not in VARIANTS]
     if unknown:
@@ -73,7 +132,8 @@ def main():
 
         env = GymnaxPendulum()
         episode_length = env.episode_length
-    rows, lates = [], []
+    rows = []
+    task = "Pendulum-v1 (gymnax)" if args.pendulum else args.env
     for bootstrap, truncation in variants:
         with initialize_config_dir(config_dir=str(pqn.CONFIG_DIR), version_base="1.3"):
             cfg = compose("pqn_playground", overrides=base + args.overrides + [
@@ -89,38 +149,24 @@ def main():
         ts = jax.jit(trainer.init)(config["seed"])
         run_chunk = jax.jit(trainer.run_chunk, donate_argnums=0).lower(ts).compile()
         evals = []  # one array of per-seed eval returns per evaluation
+        rows.append(None)
         for chunk in range(trainer.sizes["num_chunks"]):
             ts, metrics = run_chunk(ts)
             evals.append(np.asarray(metrics["eval_return"], np.float64))
             steps = (chunk + 1) * trainer.sizes["updates_per_chunk"] * trainer.sizes["batch"]
             print(f"{bootstrap}/{truncation} {steps:.3g} env steps ({time.time() - t:.0f} s): "
                   f"eval return {rounded(evals[-1])}", flush=True)
-        final, late = evals[-1], np.mean(evals[-args.late:], axis=0)  # late: per seed
-        lates.append(late)
-        # seeds are paired across variants (seed i starts from the same PRNG key in each), so
-        # the difference to the first variant is taken seed by seed
-        diff, diff_se = mean_se(late - lates[0]) if len(lates) > 1 else (None, None)
-        late_mean, late_se = mean_se(late)
-        rows.append(dict(bootstrap=bootstrap, truncation=truncation, mean=float(final.mean()),
-                         std=float(final.std()), per_seed=rounded(final),
-                         late_evals=len(evals[-args.late:]), late_mean=late_mean,
-                         late_se=late_se, late_per_seed=rounded(late),
-                         late_diff=diff, late_diff_se=diff_se,
-                         history=[rounded(e) for e in evals], seconds=time.time() - t))
+            # the row so far, rewritten after every evaluation: a run cut short keeps its file
+            rows[-1] = dict(bootstrap=bootstrap, truncation=truncation, task=task,
+                            env_steps=steps, device=jax.devices()[0].device_kind,
+                            mean=float(evals[-1].mean()), std=float(evals[-1].std()),
+                            per_seed=rounded(evals[-1]), history=[e.tolist() for e in evals],
+                            seconds=time.time() - t)
+            summarise(rows, args.late)
+            if args.out:
+                Path(args.out).write_text(json.dumps(rows, indent=2))
         print(rows[-1], flush=True)
-    task = "Pendulum-v1 (gymnax)" if args.pendulum else args.env
-    print(f"\n{task}, {args.seeds} seeds, {config['alg']['total_timesteps']:.3g} env steps, "
-          f"device {jax.devices()[0].device_kind}")
-    first = "/".join(variants[0])
-    print(f"| bootstrap | truncation | final eval return (mean ± std) | mean of the last "
-          f"{rows[-1]['late_evals']} evals (mean ± s.e.) | minus {first}'s, paired by seed "
-          "(mean ± s.e.) |\n|---|---|---|---|---|")
-    for r in rows:
-        diff = "" if r["late_diff"] is None else f"{r['late_diff']:+.1f} ± {r['late_diff_se']:.1f}"
-        print(f"| {r['bootstrap']} | {r['truncation']} | {r['mean']:.1f} ± {r['std']:.1f} | "
-              f"{r['late_mean']:.1f} ± {r['late_se']:.1f} | {diff} |")
-    if args.out:
-        Path(args.out).write_text(json.dumps(rows, indent=2))
+    print_table(rows)
 
 
 if __name__ == "__main__":

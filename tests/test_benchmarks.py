@@ -35,20 +35,29 @@ def test_ablate_targets_on_pendulum(tmp_path):
     # defaults to 3), and each variant's is compared with the first's seed by seed
     late0 = np.mean(rows[0]["history"], axis=0)
     for i, r in enumerate(rows):
-        assert len(r["history"]) == 2 and r["history"][-1] == r["per_seed"]
+        assert len(r["history"]) == 2 and [round(x, 1) for x in r["history"][-1]] == r["per_seed"]
         late = np.mean(r["history"], axis=0)
-        assert r["late_evals"] == 2 and r["late_per_seed"] == pytest.approx(late, abs=0.11)
-        assert r["late_mean"] == pytest.approx(late.mean(), abs=0.11)
-        assert r["late_se"] == pytest.approx(late.std(ddof=1) / np.sqrt(2), abs=0.11)
+        assert r["late_evals"] == 2 and r["late_per_seed"] == pytest.approx(late, abs=0.051)
+        assert r["late_mean"] == pytest.approx(late.mean())
+        assert r["late_se"] == pytest.approx(late.std(ddof=1) / np.sqrt(2))
         if i == 0:
             assert r["late_diff"] is None
         else:
-            assert r["late_diff"] == pytest.approx((late - late0).mean(), abs=0.11)
-            assert r["late_diff_se"] == pytest.approx((late - late0).std(ddof=1) / np.sqrt(2),
-                                                      abs=0.11)
+            assert r["late_diff"] == pytest.approx((late - late0).mean())
+            assert r["late_diff_se"] == pytest.approx((late - late0).std(ddof=1) / np.sqrt(2))
     assert "| greedy | bootstrap |" in stdout
     # one progress line per evaluation and variant, the last one the row's final return
     assert sum("env steps (" in line for line in stdout.splitlines()) == 2 * 4
+    # one file per variant (as from one process each), combined: the same table
+    parts = []
+    for i, r in enumerate(rows):
+        parts.append(tmp_path / f"part{i}.json")
+        parts[-1].write_text(json.dumps([r]))
+    combined = tmp_path / "combined.json"
+    table = run(sys.executable, "benchmarks/ablate_targets.py", "--out", str(combined),
+                "--combine", *map(str, parts))
+    assert json.loads(combined.read_text()) == rows
+    assert table.strip() == stdout.split("\n\n")[-1].strip()
     stdout = run(sys.executable, "benchmarks/ablate_targets.py", "--pendulum", "--seeds", "1",
                  "--variants", "executed:terminal", "--late", "1", "--out", str(out),
                  "alg.num_envs=16", "alg.num_steps=8", "alg.num_minibatches=2",
