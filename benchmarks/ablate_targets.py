@@ -3,9 +3,9 @@
   alg.truncation = bootstrap (bootstrap through time limits from the true final obs)  vs  terminal
 Each variant trains `--seeds` vmapped seeds through the script's chunk loop, prints every evaluation
 as it arrives (and rewrites `--out` after each, so a run cut short keeps what it did), the final
-eval return mean ± std per variant, and the per-seed mean of the last `--late` evaluations (mean ± standard error over seeds; one evaluation is noisy, and a seed that
-dips at the very end weighs less in the late mean), with its difference to the first variant's,
-paired by seed.
+eval return mean ± std per variant, and the per-seed mean of the last `--late` evaluations
+(mean ± standard error over seeds; one evaluation is noisy, and a seed that dips at the very end
+weighs less in the late mean), with its difference to the first variant's, paired by seed.
 
     python benchmarks/ablate_targets.py --env CartpoleSwingup --seeds 4 alg.total_timesteps=10000000
     python benchmarks/ablate_targets.py --pendulum --seeds 8      # CPU: gymnax Pendulum-v1 adapter
@@ -17,6 +17,7 @@ paired by seed.
 
 import argparse
 import json
+import os
 import sys
 import time
 from pathlib import Path
@@ -46,29 +47,40 @@ def mean_se(x):
     return float(x.mean()), float(se)
 
 
+def write_json(path, rows):
+    """Write atomically: a process killed mid-write leaves the previous file whole."""
+    tmp = Path(f"{path}.tmp")
+    tmp.write_text(json.dumps(rows, indent=2))
+    os.replace(tmp, path)
+
+
 def summarise(rows, late):
     """Fill each row's late mean (per seed: the mean of its last `late` evaluations, from its
     `history`) and its difference to the first row's, paired by seed: seed i starts from the same
-    PRNG key in every variant, so the difference is taken seed by seed."""
-    first = None
+    PRNG key in every variant, so the difference is taken seed by seed, and at the same
+    evaluations (for a variant still training, the first one's history is cut to its length)."""
+    first = np.asarray(rows[0]["history"], np.float64)  # [evaluations, seeds]
     for r in rows:
-        evals = np.asarray(r["history"], np.float64)[-late:]  # [evaluations, seeds]
-        per_seed = evals.mean(axis=0)
-        first = per_seed if first is None else first
-        if len(per_seed) != len(first):
-            raise SystemExit(f"{r['bootstrap']}/{r['truncation']} has {len(per_seed)} seeds and the "
-                             f"first variant {len(first)}: paired differences need the same seeds.")
+        history = np.asarray(r["history"], np.float64)
+        if history.shape[1] != first.shape[1]:
+            raise SystemExit(f"{r['bootstrap']}/{r['truncation']} has {history.shape[1]} seeds and "
+                             f"the first variant {first.shape[1]}: paired differences need the "
+                             "same seeds.")
+        per_seed = history[-late:].mean(axis=0)
         late_mean, late_se = mean_se(per_seed)
-        diff, diff_se = mean_se(per_seed - first) if r is not rows[0] else (None, None)
-        r.update(late_evals=len(evals), late_mean=late_mean, late_se=late_se,
+        diff, diff_se = None, None
+        if r is not rows[0]:
+            n = min(len(history), len(first))
+            diff, diff_se = mean_se(history[:n][-late:].mean(0) - first[:n][-late:].mean(0))
+        r.update(late_evals=len(history[-late:]), late_mean=late_mean, late_se=late_se,
                  late_per_seed=rounded(per_seed), late_diff=diff, late_diff_se=diff_se)
     return rows
 
 
 def print_table(rows):
     r0 = rows[0]
-    print(f"\n{r0.get('task')}, {len(r0['per_seed'])} seeds, {r0.get('env_steps', float('nan')):.3g} "
-          f"env steps, device {r0.get('device')}")
+    print(f"\n{r0['task']}, {len(r0['per_seed'])} seeds, {r0['env_steps']:.3g} env steps, "
+          f"device {r0['device']}")
     first = f"{r0['bootstrap']}/{r0['truncation']}"
     print(f"| bootstrap | truncation | final eval return (mean ± std) | mean of the last "
           f"{rows[-1]['late_evals']} evals (mean ± s.e.) | minus {first}'s, paired by seed "
@@ -79,24 +91,49 @@ def print_table(rows):
               f"{r['late_mean']:.1f} ± {r['late_se']:.1f} | {diff} |")
 
 
+ROW_KEYS = ("bootstrap", "truncation", "task", "seed", "steps_per_eval", "env_steps", "device",
+            "per_seed", "history")
+
+
 def combine(paths, late, out):
     """One table from several runs' --out files (e.g. one process per variant, side by side)."""
-    rows = [r for path in paths for r in json.loads(Path(path).read_text())]
+    rows = []
+    for path in paths:
+        try:
+            found = json.loads(Path(path).read_text())
+        except (OSError, ValueError) as e:
+            raise SystemExit(f"Cannot read {path} as an ablate_targets.py --out file ({e}).")
+        for r in found:
+            missing = [k for k in ROW_KEYS if k not in r]
+            if missing:
+                raise SystemExit(f"{path} lacks {missing}: it was written by an older "
+                                 "ablate_targets.py; re-run that variant to combine it.")
+        rows += found
     if not rows:
         raise SystemExit("The --combine files hold no variants.")
+    names = [f"{r['bootstrap']}/{r['truncation']}" for r in rows]
+    twice = sorted({n for n in names if names.count(n) > 1})
+    if twice:
+        raise SystemExit(f"{twice} appear more than once in the --combine files: give each "
+                         "variant's file once.")
+    for key in ("task", "seed", "steps_per_eval"):  # pairing and equal env steps need these equal
+        values = sorted({str(r[key]) for r in rows})
+        if len(values) > 1:
+            raise SystemExit(f"The --combine files differ in {key} ({', '.join(values)}): only runs "
+                             "of the same task, seed and evaluation spacing can be paired.")
     n = min(len(r["history"]) for r in rows)
     if any(len(r["history"]) != n for r in rows):  # a run cut short: compare at equal env steps
         for r in rows:
-            steps_per_eval = r["env_steps"] / len(r["history"])
             r["history"] = r["history"][:n]
             final = np.asarray(r["history"][-1], np.float64)
-            r.update(env_steps=int(steps_per_eval * n), mean=float(final.mean()),
+            r.update(env_steps=r["steps_per_eval"] * n, mean=float(final.mean()),
                      std=float(final.std()), per_seed=rounded(final))
+            r.pop("seconds", None)  # the whole run's time, no longer these evaluations'
         print(f"Not every variant finished: compared at the first {n} evaluations "
               f"({rows[0]['env_steps']:.3g} env steps), which every variant reached.")
     print_table(summarise(rows, late))
     if out:
-        Path(out).write_text(json.dumps(rows, indent=2))
+        write_json(out, rows)
 
 
 def main():
@@ -158,13 +195,14 @@ def main():
                   f"eval return {rounded(evals[-1])}", flush=True)
             # the row so far, rewritten after every evaluation: a run cut short keeps its file
             rows[-1] = dict(bootstrap=bootstrap, truncation=truncation, task=task,
+                            seed=config["seed"], steps_per_eval=steps // (chunk + 1),
                             env_steps=steps, device=jax.devices()[0].device_kind,
                             mean=float(evals[-1].mean()), std=float(evals[-1].std()),
                             per_seed=rounded(evals[-1]), history=[e.tolist() for e in evals],
                             seconds=time.time() - t)
             summarise(rows, args.late)
             if args.out:
-                Path(args.out).write_text(json.dumps(rows, indent=2))
+                write_json(args.out, rows)
         print(rows[-1], flush=True)
     print_table(rows)
 

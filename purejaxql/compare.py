@@ -109,7 +109,9 @@ def load_runs(paths, labels: dict | None = None) -> list[dict]:
 
 def final_returns(runs, late: int = 1) -> dict:
     """(task, algorithm) -> array of each seed's mean eval_return over its last `late` metrics
-    rows (late=1: the final evaluation; a seed with fewer rows averages all it has)."""
+    rows that hold one (late=1: the final evaluation; a seed with fewer rows averages all it has).
+    Rows with a NaN return (pqn_atari.py logs NaN where no game ended) are skipped; a seed with
+    none left scores NaN."""
     if late < 1:
         raise ValueError(f"late must be at least 1 (evaluations averaged per seed), got {late}")
     out = defaultdict(list)
@@ -117,7 +119,8 @@ def final_returns(runs, late: int = 1) -> dict:
         m = run["metrics"]
         for seed in dict.fromkeys(m["seed"]):  # seeds in order of appearance
             returns = m["eval_return"][m["seed"] == seed]
-            out[run["task"], run["algorithm"]].append(returns[-late:].mean())
+            returns = returns[~np.isnan(returns)][-late:]
+            out[run["task"], run["algorithm"]].append(returns.mean() if len(returns) else np.nan)
     return {k: np.array(v) for k, v in out.items()}
 
 

@@ -5,25 +5,32 @@ import subprocess
 import sys
 
 import numpy as np
+import pytest
 from conftest import ROOT
 
 
-def variant(bootstrap, truncation, history, steps_per_eval=1000):
+def variant(bootstrap, truncation, history, steps_per_eval=1000, seed=0):
     final = history[-1]
-    return dict(bootstrap=bootstrap, truncation=truncation, task="CartpoleSwingup",
-                env_steps=steps_per_eval * len(history), device="cpu", mean=float(np.mean(final)),
-                std=float(np.std(final)), per_seed=final, history=history)
+    return dict(bootstrap=bootstrap, truncation=truncation, task="CartpoleSwingup", seed=seed,
+                steps_per_eval=steps_per_eval, env_steps=steps_per_eval * len(history),
+                device="cpu", mean=float(np.mean(final)), std=float(np.std(final)),
+                per_seed=final, history=history)
 
 
-def combine(tmp_path, rows, late):
+def run_combine(tmp_path, rows, late=3):
     paths = []
     for i, row in enumerate(rows):
         paths.append(tmp_path / f"v{i}.json")
-        paths[-1].write_text(json.dumps([row]))
+        paths[-1].write_text(row if isinstance(row, str) else json.dumps([row]))
     out = tmp_path / "combined.json"
     result = subprocess.run([sys.executable, "benchmarks/ablate_targets.py", "--late", str(late),
                              "--out", str(out), "--combine", *map(str, paths)],
                             cwd=ROOT, capture_output=True, text=True, timeout=300)
+    return result, out
+
+
+def combine(tmp_path, rows, late):
+    result, out = run_combine(tmp_path, rows, late)
     assert result.returncode == 0, result.stderr[-3000:]
     return json.loads(out.read_text()), result.stdout
 
@@ -71,3 +78,40 @@ def test_combine_cut_short_compares_at_equal_steps(tmp_path):
     (m0, *_), (m1, se1, d, dse) = reference([full[:3], short], 2)
     np.testing.assert_allclose([rows[0]["late_mean"], rows[1]["late_mean"], rows[1]["late_diff"]],
                                [m0, m1, d], rtol=1e-9)
+
+
+def test_combine_refuses_what_cannot_be_paired(tmp_path):
+    h = np.zeros((3, 2)).tolist()
+    cases = [
+        ([variant("greedy", "bootstrap", h), variant("greedy", "bootstrap", h)], "more than once"),
+        ([variant("greedy", "bootstrap", h), variant("greedy", "terminal", h, seed=5)],
+         "differ in seed"),
+        ([variant("greedy", "bootstrap", h), variant("greedy", "terminal", h, steps_per_eval=500)],
+         "differ in steps_per_eval"),
+        ([variant("greedy", "bootstrap", h), '[{"bootstrap": "greedy", "trunc'], "Cannot read"),
+        ([{k: v for k, v in variant("greedy", "bootstrap", h).items() if k != "seed"}],
+         "older ablate_targets.py"),
+        ([variant("greedy", "bootstrap", h), variant("greedy", "terminal", np.zeros((3, 4)).tolist())],
+         "same seeds"),
+    ]
+    for i, (rows, message) in enumerate(cases):
+        (tmp_path / str(i)).mkdir()
+        result, _ = run_combine(tmp_path / str(i), rows)
+        assert result.returncode != 0 and message in result.stderr, (message, result.stderr[-500:])
+        assert "Traceback" not in result.stderr
+
+
+def test_variant_still_training_is_paired_at_its_own_evaluations():
+    """In one process the file is rewritten after every evaluation: a variant part-way through
+    is compared with the first variant's evaluations up to the same point."""
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    from ablate_targets import summarise
+
+    rng = np.random.default_rng()
+    first, partial = rng.normal(size=(6, 3)), rng.normal(size=(4, 3))
+    rows = summarise([variant("greedy", "bootstrap", first.tolist()),
+                      variant("executed", "bootstrap", partial.tolist())], late=2)
+    expected = partial[2:4].mean(0) - first[2:4].mean(0)
+    assert rows[1]["late_diff"] == pytest.approx(expected.mean())
+    assert rows[1]["late_diff_se"] == pytest.approx(expected.std(ddof=1) / np.sqrt(3))
+    assert rows[0]["late_mean"] == pytest.approx(first[4:].mean())

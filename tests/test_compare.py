@@ -159,6 +159,10 @@ def test_late_mean_per_seed(tmp_path):
         np.testing.assert_allclose(got, expected, rtol=1e-6)
     with pytest.raises(ValueError, match="at least 1"):
         compare.final_returns(runs, 0)
+    # rows with no return (NaN: no game ended in that logging chunk) are skipped
+    holes = make_run(tmp_path / "holes", "Pong-v5", {0: [1.0, np.nan, 3.0, np.nan], 1: [np.nan] * 4})
+    (scores,) = compare.final_returns(compare.load_runs([holes]), 2).values()
+    assert scores[0] == 2.0 and np.isnan(scores[1])
     text = compare.write_report(runs, tmp_path / "report", late=3).read_text()
     mean3 = np.mean([np.mean(c[-3:]) for c in curves.values()])
     assert "## Mean of each seed's last 3 eval returns" in text
