@@ -9,6 +9,13 @@ import pytest
 from conftest import ROOT
 
 
+def ablate_targets():
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    import ablate_targets
+
+    return ablate_targets
+
+
 def variant(bootstrap, truncation, history, steps_per_eval=1000, seed=0):
     final = history[-1]
     return dict(bootstrap=bootstrap, truncation=truncation, task="CartpoleSwingup", seed=seed,
@@ -17,20 +24,16 @@ def variant(bootstrap, truncation, history, steps_per_eval=1000, seed=0):
                 per_seed=final, history=history)
 
 
-def run_combine(tmp_path, rows, late=3):
+def combine(tmp_path, rows, late):
+    """The command line, on one file per variant: the combined rows and what it printed."""
     paths = []
     for i, row in enumerate(rows):
         paths.append(tmp_path / f"v{i}.json")
-        paths[-1].write_text(row if isinstance(row, str) else json.dumps([row]))
+        paths[-1].write_text(json.dumps([row]))
     out = tmp_path / "combined.json"
     result = subprocess.run([sys.executable, "benchmarks/ablate_targets.py", "--late", str(late),
                              "--out", str(out), "--combine", *map(str, paths)],
                             cwd=ROOT, capture_output=True, text=True, timeout=300)
-    return result, out
-
-
-def combine(tmp_path, rows, late):
-    result, out = run_combine(tmp_path, rows, late)
     assert result.returncode == 0, result.stderr[-3000:]
     return json.loads(out.read_text()), result.stdout
 
@@ -94,19 +97,19 @@ def test_combine_refuses_what_cannot_be_paired(tmp_path):
         ([variant("greedy", "bootstrap", h), variant("greedy", "terminal", np.zeros((3, 4)).tolist())],
          "same seeds"),
     ]
-    for i, (rows, message) in enumerate(cases):
-        (tmp_path / str(i)).mkdir()
-        result, _ = run_combine(tmp_path / str(i), rows)
-        assert result.returncode != 0 and message in result.stderr, (message, result.stderr[-500:])
-        assert "Traceback" not in result.stderr
+    for i, (rows, message) in enumerate(cases):  # in process: one sentence each, as SystemExit
+        paths = []
+        for j, row in enumerate(rows):
+            paths.append(tmp_path / f"{i}_{j}.json")
+            paths[-1].write_text(row if isinstance(row, str) else json.dumps([row]))
+        with pytest.raises(SystemExit, match=message):
+            ablate_targets().combine(paths, 3, None)
 
 
 def test_variant_still_training_is_paired_at_its_own_evaluations():
     """In one process the file is rewritten after every evaluation: a variant part-way through
     is compared with the first variant's evaluations up to the same point."""
-    sys.path.insert(0, str(ROOT / "benchmarks"))
-    from ablate_targets import summarise
-
+    summarise = ablate_targets().summarise
     rng = np.random.default_rng()
     first, partial = rng.normal(size=(6, 3)), rng.normal(size=(4, 3))
     rows = summarise([variant("greedy", "bootstrap", first.tolist()),
