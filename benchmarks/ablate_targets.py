@@ -186,16 +186,17 @@ def main():
         ts = jax.jit(trainer.init)(config["seed"])
         run_chunk = jax.jit(trainer.run_chunk, donate_argnums=0).lower(ts).compile()
         evals = []  # one array of per-seed eval returns per evaluation
+        steps_per_eval = trainer.sizes["updates_per_chunk"] * trainer.sizes["batch"]
         rows.append(None)
         for chunk in range(trainer.sizes["num_chunks"]):
             ts, metrics = run_chunk(ts)
             evals.append(np.asarray(metrics["eval_return"], np.float64))
-            steps = (chunk + 1) * trainer.sizes["updates_per_chunk"] * trainer.sizes["batch"]
+            steps = (chunk + 1) * steps_per_eval
             print(f"{bootstrap}/{truncation} {steps:.3g} env steps ({time.time() - t:.0f} s): "
                   f"eval return {rounded(evals[-1])}", flush=True)
             # the row so far, rewritten after every evaluation: a run cut short keeps its file
             rows[-1] = dict(bootstrap=bootstrap, truncation=truncation, task=task,
-                            seed=config["seed"], steps_per_eval=steps // (chunk + 1),
+                            seed=config["seed"], steps_per_eval=steps_per_eval,
                             env_steps=steps, device=jax.devices()[0].device_kind,
                             mean=float(evals[-1].mean()), std=float(evals[-1].std()),
                             per_seed=rounded(evals[-1]), history=[e.tolist() for e in evals],
