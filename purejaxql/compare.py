@@ -148,11 +148,13 @@ def stratified_bootstrap_iqm(scores_by_task, n_boot: int = N_BOOT, seed: int = R
 
 
 def max_scores(runs, finals, overrides: dict | None = None) -> dict:
-    """Task -> max score: --max-score, else 1000 for DM Control, else the best final return."""
+    """Task -> max score: --max-score, else 1000 for DM Control, else the best finite final
+    return (NaN where no seed of the task has one)."""
     domains = {r["task"]: r["domain"] for r in runs}
     out = {}
     for task, domain in domains.items():
-        best = max(float(v.max()) for (t, _), v in finals.items() if t == task)
+        scored = [v[np.isfinite(v)] for (t, _), v in finals.items() if t == task]
+        best = max((float(v.max()) for v in scored if len(v)), default=np.nan)
         out[task] = DM_CONTROL_MAX if domain == "dm_control" else best
     out.update({k: float(v) for k, v in (overrides or {}).items() if k in out})
     return out
@@ -167,16 +169,25 @@ def write_report(runs, out_dir, max_score: dict | None = None, late: int = 1) ->
     what = "Final eval return" if late == 1 else f"Mean of each seed's last {late} eval returns"
     lines = ["# Run comparison", "", f"## {what} (mean and 95% bootstrap CI over seeds)",
              "", "| task | algorithm | mean | 95% CI | seeds |", "|---|---|---|---|---|"]
+    unscored = []  # seeds with no finite return are left out of every statistic, and listed
     for (task, alg), v in sorted(finals.items()):
-        lo, hi = bootstrap_ci(v)
-        lines.append(f"| {task} | {alg} | {v.mean():.2f} | [{lo:.2f}, {hi:.2f}] | {len(v)} |")
+        ok = v[np.isfinite(v)]
+        seeds = f"{len(ok)}" if len(ok) == len(v) else f"{len(ok)} of {len(v)}"
+        if len(ok) < len(v):
+            unscored.append(f"{task} / {alg} ({len(v) - len(ok)} of {len(v)})")
+        if not len(ok):
+            lines.append(f"| {task} | {alg} | - | - | {seeds} |")
+            continue
+        lo, hi = bootstrap_ci(ok)
+        lines.append(f"| {task} | {alg} | {ok.mean():.2f} | [{lo:.2f}, {hi:.2f}] | {seeds} |")
     score = "final return" if late == 1 else f"mean of the last {late} eval returns"
     lines += ["", f"## IQM of max-normalised {score} per domain (stratified-bootstrap 95% CI)",
               "", "| domain | algorithm | IQM | 95% CI | tasks | scores |", "|---|---|---|---|---|---|"]
     by_group = defaultdict(dict)
     for (task, alg), v in finals.items():
-        if maxes[task] > 0:
-            by_group[domains[task], alg][task] = v / maxes[task]
+        ok = v[np.isfinite(v)]
+        if maxes[task] > 0 and len(ok):
+            by_group[domains[task], alg][task] = ok / maxes[task]
     for (domain, alg), scores in sorted(by_group.items()):
         m, lo, hi = stratified_bootstrap_iqm(scores)
         n = sum(len(v) for v in scores.values())
@@ -184,9 +195,12 @@ def write_report(runs, out_dir, max_score: dict | None = None, late: int = 1) ->
     lines += ["", "## Max scores used for normalisation", "", "| task | domain | max score |",
               "|---|---|---|"]
     lines += [f"| {t} | {domains[t]} | {maxes[t]:g} |" for t in sorted(maxes)]
-    skipped = sorted(t for t in maxes if maxes[t] <= 0)
+    skipped = sorted(t for t in maxes if not maxes[t] > 0)
     if skipped:
-        lines += ["", f"Not normalised (max score <= 0): {', '.join(skipped)}."]
+        lines += ["", f"Not normalised (max score <= 0 or none): {', '.join(skipped)}."]
+    if unscored:
+        lines += ["", "Seeds without a finite eval return (no episode ended in their last rows), "
+                  f"left out of every statistic: {', '.join(unscored)}."]
     path = out_dir / "report.md"
     path.write_text("\n".join(lines) + "\n")
     return path
@@ -199,6 +213,8 @@ def _curve(runs, task, alg):
         if (run["task"], run["algorithm"]) == (task, alg):
             m = run["metrics"]
             for s, w, r in zip(m["env_steps"], m["wall_time"], m["eval_return"]):
+                if np.isnan(r):  # no episode ended in this row (pqn_atari.py): no point
+                    continue
                 points[s][0].append(w)
                 points[s][1].append(r)
     steps = np.array(sorted(points))

@@ -181,3 +181,29 @@ def test_cli_late(tree, tmp_path):
     assert "| CheetahRun | sac | 177.50 |" in (tmp_path / "late" / "report.md").read_text()
     result = cli("--late", "0")
     assert result.returncode != 0 and "--late must be at least 1" in result.stderr
+
+
+def test_seeds_without_a_score_are_left_out_and_listed(tmp_path):
+    """A seed whose rows hold no finite return (pqn_atari.py logs NaN where no game ended) is left
+    out of the mean, CI, max score, IQM and curves, and the report says which runs lost seeds."""
+    nan = np.nan
+    runs_dir = tmp_path / "runs"
+    make_run(runs_dir / "pqn_atari" / "Pong-v5" / "a", "Pong-v5",
+             {0: [1.0, nan, 3.0, nan], 1: [nan] * 4, 2: [2.0, 4.0, 6.0, 8.0]})
+    make_run(runs_dir / "dqn_atari" / "Pong-v5" / "a", "Pong-v5", {0: [nan] * 4},
+             algorithm="dqn_atari")
+    runs = compare.load_runs([runs_dir])
+    finals = compare.final_returns(runs)
+    assert compare.max_scores(runs, finals) == {"Pong-v5": 8.0}
+    text = compare.write_report(runs, tmp_path / "report").read_text()
+    lo, hi = compare.bootstrap_ci(np.array([3.0, 8.0]))
+    assert f"| Pong-v5 | pqn_atari | 5.50 | [{lo:.2f}, {hi:.2f}] | 2 of 3 |" in text
+    assert "| Pong-v5 | dqn_atari | - | - | 0 of 1 |" in text
+    # IQM of the two finite scores 3/8 and 8/8 (trimming 25% of two values removes none)
+    assert f"| atari | pqn_atari | {np.mean([3 / 8, 1.0]):.3f} |" in text
+    assert "| atari | dqn_atari |" not in text
+    assert "Pong-v5 / pqn_atari (1 of 3)" in text and "Pong-v5 / dqn_atari (1 of 1)" in text
+    assert "nan" not in text.lower()
+    steps, _, mean, ci = compare._curve(runs, "Pong-v5", "pqn_atari")
+    assert np.isfinite(mean).all() and np.isfinite(ci).all()
+    np.testing.assert_allclose(mean, [1.5, 4.0, 4.5, 8.0])
