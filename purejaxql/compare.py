@@ -124,6 +124,40 @@ def final_returns(runs, late: int = 1) -> dict:
     return {k: np.array(v) for k, v in out.items()}
 
 
+def final_steps(runs) -> dict:
+    """(task, algorithm) -> array of each seed's env_steps at the last row its score uses (the
+    budget it was scored at; NaN for a seed with no finite return), in final_returns' order."""
+    out = defaultdict(list)
+    for run in runs:
+        m = run["metrics"]
+        for seed in dict.fromkeys(m["seed"]):
+            rows = (m["seed"] == seed) & ~np.isnan(m["eval_return"])
+            steps = m["env_steps"][rows]
+            out[run["task"], run["algorithm"]].append(steps[-1] if len(steps) else np.nan)
+    return {k: np.array(v, dtype=float) for k, v in out.items()}
+
+
+def _steps_text(steps) -> str:
+    steps = steps[np.isfinite(steps)]
+    if not len(steps):
+        return "-"
+    lo, hi = steps.min(), steps.max()
+    return f"{hi:.3g}" if lo == hi else f"{lo:.3g}-{hi:.3g}"
+
+
+def unequal_budgets(budgets, tolerance: float = 0.05) -> list[str]:
+    """Tasks whose seeds were scored at env steps more than `tolerance` apart (a run cut short,
+    or different total_timesteps), each as 'task (algorithm steps, ...)': no equal budget."""
+    out = []
+    for task in sorted({t for t, _ in budgets}):
+        reached = {a: b for (t, a), b in sorted(budgets.items())
+                   if t == task and np.isfinite(b).any()}
+        steps = np.concatenate([b[np.isfinite(b)] for b in reached.values()]) if reached else []
+        if len(steps) and steps.min() < (1 - tolerance) * steps.max():
+            out.append(f"{task} ({', '.join(f'{a} {_steps_text(b)}' for a, b in reached.items())})")
+    return out
+
+
 def bootstrap_ci(x, n_boot: int = N_BOOT, seed: int = RNG_SEED, alpha: float = 0.05):
     """Percentile bootstrap CI of the mean of x (resampling its values with replacement)."""
     x = np.asarray(x, dtype=float)
@@ -167,19 +201,23 @@ def write_report(runs, out_dir, max_score: dict | None = None, late: int = 1) ->
     maxes = max_scores(runs, finals, max_score)
     domains = {r["task"]: r["domain"] for r in runs}
     what = "Final eval return" if late == 1 else f"Mean of each seed's last {late} eval returns"
+    budgets = final_steps(runs)
     lines = ["# Run comparison", "", f"## {what} (mean and 95% bootstrap CI over seeds)",
-             "", "| task | algorithm | mean | 95% CI | seeds |", "|---|---|---|---|---|"]
+             "", "| task | algorithm | mean | 95% CI | seeds | env steps |",
+             "|---|---|---|---|---|---|"]
     unscored = []  # seeds with no finite return are left out of every statistic, and listed
     for (task, alg), v in sorted(finals.items()):
         ok = v[np.isfinite(v)]
         seeds = f"{len(ok)}" if len(ok) == len(v) else f"{len(ok)} of {len(v)}"
         if len(ok) < len(v):
             unscored.append(f"{task} / {alg} ({len(v) - len(ok)} of {len(v)})")
+        steps = _steps_text(budgets[task, alg])
         if not len(ok):
-            lines.append(f"| {task} | {alg} | - | - | {seeds} |")
+            lines.append(f"| {task} | {alg} | - | - | {seeds} | {steps} |")
             continue
         lo, hi = bootstrap_ci(ok)
-        lines.append(f"| {task} | {alg} | {ok.mean():.2f} | [{lo:.2f}, {hi:.2f}] | {seeds} |")
+        lines.append(f"| {task} | {alg} | {ok.mean():.2f} | [{lo:.2f}, {hi:.2f}] | {seeds} "
+                     f"| {steps} |")
     score = "final return" if late == 1 else f"mean of the last {late} eval returns"
     lines += ["", f"## IQM of max-normalised {score} per domain (stratified-bootstrap 95% CI)",
               "", "| domain | algorithm | IQM | 95% CI | tasks | scores |", "|---|---|---|---|---|---|"]
@@ -198,6 +236,10 @@ def write_report(runs, out_dir, max_score: dict | None = None, late: int = 1) ->
     skipped = sorted(t for t in maxes if not maxes[t] > 0)
     if skipped:
         lines += ["", f"Not normalised (max score <= 0 or none): {', '.join(skipped)}."]
+    unequal = unequal_budgets(budgets)
+    if unequal:
+        lines += ["", "Scores taken at env steps more than 5% apart, so not at an equal budget: "
+                  f"{'; '.join(unequal)}."]
     if unscored:
         lines += ["", "Seeds without a finite eval return (no episode ended in their last rows), "
                   f"left out of every statistic: {', '.join(unscored)}."]

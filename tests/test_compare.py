@@ -207,3 +207,30 @@ def test_seeds_without_a_score_are_left_out_and_listed(tmp_path):
     steps, _, mean, ci = compare._curve(runs, "Pong-v5", "pqn_atari")
     assert np.isfinite(mean).all() and np.isfinite(ci).all()
     np.testing.assert_allclose(mean, [1.5, 4.0, 4.5, 8.0])
+
+
+def test_env_steps_column_and_unequal_budgets(tmp_path):
+    """The table says at which env steps each task/algorithm was scored, and the report names the
+    tasks whose scores were taken at budgets more than 5% apart (here a run cut short)."""
+    runs_dir = tmp_path / "runs"
+    make_run(runs_dir / "pqn_playground" / "CheetahRun" / "a", {"name": "CheetahRun"},
+             {0: [1, 2, 3, 4], 1: [2, 3, 4, 5]}, steps_per_eval=1000)
+    make_run(runs_dir / "ppo" / "CheetahRun" / "a", {"name": "CheetahRun"}, {0: [1, 2]},
+             algorithm="ppo", steps_per_eval=1000)  # cut short at 2000 of 4000 steps
+    make_run(runs_dir / "ppo" / "WalkerRun" / "a", {"name": "WalkerRun"}, {0: [1, 2, 3, 4]},
+             algorithm="ppo", steps_per_eval=1010)  # 4040 against 4000: within 5%
+    make_run(runs_dir / "pqn_playground" / "WalkerRun" / "a", {"name": "WalkerRun"},
+             {0: [1, 2, 3, 4]}, steps_per_eval=1000)
+    make_run(runs_dir / "pqn_atari" / "Pong-v5" / "a", "Pong-v5",
+             {0: [1.0, 2.0, np.nan], 1: [1.0, np.nan, np.nan]})  # last finite rows: 2000, 1000
+    runs = compare.load_runs([runs_dir])
+    budgets = compare.final_steps(runs)
+    np.testing.assert_array_equal(budgets["Pong-v5", "pqn_atari"], [2000, 1000])
+    text = compare.write_report(runs, tmp_path / "report").read_text()
+    assert "| seeds | env steps |" in text
+    assert "| CheetahRun | pqn_playground | 4.50 |" in text and text.count("| 2 | 4e+03 |") == 1
+    assert "| CheetahRun | ppo | 2.00 |" in text and "| 1 | 2e+03 |" in text
+    assert "| 2 | 1e+03-2e+03 |" in text  # Pong's two seeds were scored at different steps
+    assert compare.unequal_budgets(budgets) == [
+        "CheetahRun (ppo 2e+03, pqn_playground 4e+03)", "Pong-v5 (pqn_atari 1e+03-2e+03)"]
+    assert "not at an equal budget: CheetahRun (ppo 2e+03, pqn_playground 4e+03); Pong-v5" in text
