@@ -107,20 +107,25 @@ def load_runs(paths, labels: dict | None = None) -> list[dict]:
     return runs
 
 
+def _scored_rows(runs):
+    """Per seed, in order of appearance: ((task, algorithm), eval returns, env steps) of its rows
+    that hold a finite return (pqn_atari.py logs NaN where no game ended in a chunk)."""
+    for run in runs:
+        m = run["metrics"]
+        for seed in dict.fromkeys(m["seed"]):
+            rows = (m["seed"] == seed) & ~np.isnan(m["eval_return"])
+            yield (run["task"], run["algorithm"]), m["eval_return"][rows], m["env_steps"][rows]
+
+
 def final_returns(runs, late: int = 1) -> dict:
     """(task, algorithm) -> array of each seed's mean eval_return over its last `late` metrics
     rows that hold one (late=1: the final evaluation; a seed with fewer rows averages all it has).
-    Rows with a NaN return (pqn_atari.py logs NaN where no game ended) are skipped; a seed with
-    none left scores NaN."""
+    Rows with a NaN return are skipped; a seed with none left scores NaN."""
     if late < 1:
         raise ValueError(f"late must be at least 1 (evaluations averaged per seed), got {late}")
     out = defaultdict(list)
-    for run in runs:
-        m = run["metrics"]
-        for seed in dict.fromkeys(m["seed"]):  # seeds in order of appearance
-            returns = m["eval_return"][m["seed"] == seed]
-            returns = returns[~np.isnan(returns)][-late:]
-            out[run["task"], run["algorithm"]].append(returns.mean() if len(returns) else np.nan)
+    for key, returns, _ in _scored_rows(runs):
+        out[key].append(returns[-late:].mean() if len(returns) else np.nan)
     return {k: np.array(v) for k, v in out.items()}
 
 
@@ -128,12 +133,8 @@ def final_steps(runs) -> dict:
     """(task, algorithm) -> array of each seed's env_steps at the last row its score uses (the
     budget it was scored at; NaN for a seed with no finite return), in final_returns' order."""
     out = defaultdict(list)
-    for run in runs:
-        m = run["metrics"]
-        for seed in dict.fromkeys(m["seed"]):
-            rows = (m["seed"] == seed) & ~np.isnan(m["eval_return"])
-            steps = m["env_steps"][rows]
-            out[run["task"], run["algorithm"]].append(steps[-1] if len(steps) else np.nan)
+    for key, _, steps in _scored_rows(runs):
+        out[key].append(steps[-1] if len(steps) else np.nan)
     return {k: np.array(v, dtype=float) for k, v in out.items()}
 
 
@@ -241,7 +242,7 @@ def write_report(runs, out_dir, max_score: dict | None = None, late: int = 1) ->
         lines += ["", "Scores taken at env steps more than 5% apart, so not at an equal budget: "
                   f"{'; '.join(unequal)}."]
     if unscored:
-        lines += ["", "Seeds without a finite eval return (no episode ended in their last rows), "
+        lines += ["", "Seeds without a finite eval return in any row (no evaluation ended an episode), "
                   f"left out of every statistic: {', '.join(unscored)}."]
     path = out_dir / "report.md"
     path.write_text("\n".join(lines) + "\n")
