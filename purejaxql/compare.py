@@ -138,12 +138,20 @@ def final_steps(runs) -> dict:
     return {k: np.array(v, dtype=float) for k, v in out.items()}
 
 
+def _count(n: float) -> str:
+    """An env-step count in three significant digits: 512, 4.04k, 49.2M, 1.5B."""
+    for scale, suffix in ((1e9, "B"), (1e6, "M"), (1e3, "k")):
+        if abs(n) >= scale:
+            return f"{n / scale:.3g}{suffix}"
+    return f"{n:.3g}"
+
+
 def _steps_text(steps) -> str:
     steps = steps[np.isfinite(steps)]
     if not len(steps):
         return "-"
     lo, hi = steps.min(), steps.max()
-    return f"{hi:.3g}" if lo == hi else f"{lo:.3g}-{hi:.3g}"
+    return _count(hi) if lo == hi else f"{_count(lo)}-{_count(hi)}"
 
 
 def unequal_budgets(budgets, tolerance: float = 0.05) -> list[str]:

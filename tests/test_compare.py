@@ -228,9 +228,11 @@ def test_env_steps_column_and_unequal_budgets(tmp_path):
     np.testing.assert_array_equal(budgets["Pong-v5", "pqn_atari"], [2000, 1000])
     text = compare.write_report(runs, tmp_path / "report").read_text()
     assert "| seeds | env steps |" in text
-    assert "| CheetahRun | pqn_playground | 4.50 |" in text and text.count("| 2 | 4e+03 |") == 1
-    assert "| CheetahRun | ppo | 2.00 |" in text and "| 1 | 2e+03 |" in text
-    assert "| 2 | 1e+03-2e+03 |" in text  # Pong's two seeds were scored at different steps
+    assert "| CheetahRun | pqn_playground | 4.50 |" in text and text.count("| 2 | 4k |") == 1
+    assert "| CheetahRun | ppo | 2.00 |" in text and "| 1 | 2k |" in text
+    assert "| 2 | 1k-2k |" in text  # Pong's two seeds were scored at different steps
     assert compare.unequal_budgets(budgets) == [
-        "CheetahRun (ppo 2e+03, pqn_playground 4e+03)", "Pong-v5 (pqn_atari 1e+03-2e+03)"]
-    assert "not at an equal budget: CheetahRun (ppo 2e+03, pqn_playground 4e+03); Pong-v5" in text
+        "CheetahRun (ppo 2k, pqn_playground 4k)", "Pong-v5 (pqn_atari 1k-2k)"]
+    assert [compare._count(n) for n in (512, 4040, 49152000, 5e7, 1.5e9)] == [
+        "512", "4.04k", "49.2M", "50M", "1.5B"]
+    assert "not at an equal budget: CheetahRun (ppo 2k, pqn_playground 4k); Pong-v5" in text
