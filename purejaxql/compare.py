@@ -140,6 +140,7 @@ def final_steps(runs) -> dict:
 
 def _count(n: float) -> str:
     """An env-step count in three significant digits: 512, 4.04k, 49.2M, 1.5B."""
+    n = float(f"{n:.3g}")  # round first, so 999,500 reads 1M rather than 1e+03k
     for scale, suffix in ((1e9, "B"), (1e6, "M"), (1e3, "k")):
         if abs(n) >= scale:
             return f"{n / scale:.3g}{suffix}"

@@ -233,6 +233,6 @@ def test_env_steps_column_and_unequal_budgets(tmp_path):
     assert "| 2 | 1k-2k |" in text  # Pong's two seeds were scored at different steps
     assert compare.unequal_budgets(budgets) == [
         "CheetahRun (ppo 2k, pqn_playground 4k)", "Pong-v5 (pqn_atari 1k-2k)"]
-    assert [compare._count(n) for n in (512, 4040, 49152000, 5e7, 1.5e9)] == [
-        "512", "4.04k", "49.2M", "50M", "1.5B"]
+    assert [compare._count(n) for n in (512, 4040, 49152000, 5e7, 1.5e9, 999.6, 999500)] == [
+        "512", "4.04k", "49.2M", "50M", "1.5B", "1k", "1M"]
     assert "not at an equal budget: CheetahRun (ppo 2k, pqn_playground 4k); Pong-v5" in text
