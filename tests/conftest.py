@@ -97,3 +97,17 @@ def compilation_cache(tmp_path_factory):
     for k, v in old.items():
         jax.config.update(k, v)
     compilation_cache.reset_cache()
+
+
+# Module fixtures that train or compile a run once for several tests. pytest-xdist (`-n 2`)
+# builds a module fixture on every worker that gets one of its tests, so the tests sharing one
+# are kept on one worker (`--dist loadgroup` in pyproject.toml).
+SHARED_FIXTURES = ("minatar_runs", "playground_runs", "tiny_train", "full_run", "resumed")
+
+
+@pytest.hookimpl(tryfirst=True)  # before pytest-xdist reads the marks
+def pytest_collection_modifyitems(items):
+    for item in items:
+        for name in SHARED_FIXTURES:
+            if name in getattr(item, "fixturenames", ()):
+                item.add_marker(pytest.mark.xdist_group(f"{item.module.__name__}.{name}"))
