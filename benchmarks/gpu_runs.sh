@@ -5,6 +5,10 @@
 #   bash benchmarks/gpu_runs.sh status RUNS_DIR          # last progress line of each run
 #   bash benchmarks/gpu_runs.sh collect RUNS_DIR OUT.tgz # metrics, summaries and logs in one archive
 #   bash benchmarks/gpu_runs.sh scaling OUT_DIR          # CheetahRun on 1 vs all GPUs (data-parallel)
+#   bash benchmarks/gpu_runs.sh ablate RUNS_DIR          # the four bootstrap/truncation variants of ablate_targets.py on
+#                                                        # ABL_ENV (CartpoleSwingup), one process each, in the background;
+#                                                        # ABL_SEEDS 4, ABL_STEPS 1e7, ABL_EVALS 10; afterwards
+#                                                        # python benchmarks/ablate_targets.py --combine RUNS_DIR/abl_*.json
 #   bash benchmarks/gpu_runs.sh atari RUNS_DIR           # Atari: the in-jit env-interface check (about a minute), then the
 #                                                        # readable-vs-full speed pair, then ATARI_GAMES (Pong
 #                                                        # Breakout; ATARI_STEPS 1e7) side by side, in the background
@@ -34,6 +38,16 @@ case $cmd in
         ${EXTRA:-} hydra.run.dir="$runs/$task" > "$runs/$task.log" 2>&1 < /dev/null &
     done
     sleep 2; echo "launched: $TASKS (impl=$impl) in $runs"
+    ;;
+  ablate)
+    runs=$1; mkdir -p "$runs"
+    for v in greedy:bootstrap executed:bootstrap greedy:terminal executed:terminal; do
+      setsid nohup python benchmarks/ablate_targets.py --env ${ABL_ENV:-CartpoleSwingup} \
+        --seeds ${ABL_SEEDS:-4} --variants $v --out "$runs/abl_${v/:/_}.json" \
+        alg.total_timesteps=${ABL_STEPS:-10000000} num_evals=${ABL_EVALS:-10} ${EXTRA:-} \
+        > "$runs/abl_${v/:/_}.log" 2>&1 < /dev/null &
+    done
+    sleep 2; echo "launched: the four target variants on ${ABL_ENV:-CartpoleSwingup} in $runs"
     ;;
   atari)
     runs=$1; mkdir -p "$runs"
