@@ -42,7 +42,10 @@ def test_tests_sharing_a_module_fixture_run_in_one_xdist_process(tmp_path):
     workers = defaultdict(set)  # (module, test) -> the xdist workers that ran it
     for worker, module, test in re.findall(r"\[(gw\d+)\].*PASSED (test_[ab])\.py::(test_\w+)", out):
         workers[module, test].add(worker)
-    assert sum(len(v) for v in workers.values()) >= 4, f"no test ran on a worker:\n{out}"
+    passed = re.findall(r"\[gw\d+\].*PASSED test_[ab]\.py::", out)
+    assert len(passed) == 24, f"{len(passed)} of the 24 synthetic tests passed:\n{out}"
+    # both processes took tests, so the grouping below is not a single process by default
+    assert set().union(*workers.values()) == {"gw0", "gw1"}, f"one process ran everything:\n{out}"
     for module in ("test_a", "test_b"):
         assert len(workers[module, "test_shared"]) == 1, (
             f"{module}'s tests sharing the tiny_train fixture ran on "
