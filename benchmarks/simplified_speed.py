@@ -69,6 +69,9 @@ def main():
     parser.add_argument("--out", default="bench_simplified.json")
     parser.add_argument("--extra", nargs="*", default=[], help="overrides appended to every run")
     parser.add_argument("--logs", default=None, help="folder for the runs' logs (default: next to --out)")
+    parser.add_argument("--keep", default=None,
+                        help="keep the runs' directories (config, metrics.csv, summary) under "
+                             "KEEP/<pair>_<full|simplified> instead of deleting them")
     args = parser.parse_args()
     logs = Path(args.logs or Path(args.out).parent / "simplified_logs")
     logs.mkdir(parents=True, exist_ok=True)
@@ -82,7 +85,7 @@ def main():
         entry = dict(overrides=overrides)
         with tempfile.TemporaryDirectory() as tmp:
             for kind, script in (("full", full), ("simplified", simple)):
-                run_dir = Path(tmp) / kind
+                run_dir = Path(args.keep or tmp) / (f"{name}_{kind}" if args.keep else kind)
                 t = time.time()
                 try:
                     lines = launch(script, overrides, run_dir, logs / f"{name}_{kind}.log")
