@@ -2,7 +2,9 @@
 
 The same algorithm, defaults and config as purejaxql/pqn_playground.py, without the machinery that
 makes that script fast: here only the rollout, the target computation and one gradient step are
-jitted, and Python loops run the updates, epochs and minibatches.
+jitted, and Python loops run the updates, epochs and minibatches. It runs the DM Control tasks as
+that script does; for locomotion and manipulation it lacks that script's domain randomisation,
+env.overrides and env.menagerie_path (use the full script there).
 
 PQN in one paragraph: collect a short rollout from many parallel environments, compute Q(lambda)
 returns for it with the current critic (no target network), then take a few epochs of minibatch
@@ -111,10 +113,14 @@ def actor_loss(actor, critic, params, critic_params, obs, ref_action, beta, tau,
 
 def train(config, env, episode_length):
     alg, seed = config["alg"], config["seed"]
+    jax.config.update("jax_default_matmul_precision", config["matmul_precision"])
     num_envs, num_steps, gamma, lam = alg["num_envs"], alg["num_steps"], alg["gamma"], alg["lam"]
     batch = num_envs * num_steps
-    num_updates = int(alg["total_timesteps"]) // batch
-    eval_every = max(1, num_updates // config["num_evals"])
+    # As in pqn_playground.py: whole evaluation intervals only, so the update count is rounded
+    # down to a multiple of num_evals (the DM Control preset trains 1520 updates, not 1525).
+    num_evals = min(config["num_evals"], int(alg["total_timesteps"]) // batch)
+    eval_every = int(alg["total_timesteps"]) // batch // num_evals
+    num_updates = eval_every * num_evals
     low, high = float(alg["action_low"]), float(alg["action_high"])
     scale = (high - low) / 2
     actor = Actor(tuple(alg["actor_hidden"]), env.action_size, low, high)
@@ -247,7 +253,7 @@ def train(config, env, episode_length):
                 actor_params, critic_params, actor_opt, critic_opt = gradient_step(
                     actor_params, critic_params, actor_opt, critic_opt, stats, mb)
 
-        if (update + 1) % eval_every == 0 or update + 1 == num_updates:
+        if (update + 1) % eval_every == 0:
             rng, k_eval = jax.random.split(rng)
             ret = float(evaluate(actor_params, stats, k_eval))
             steps = (update + 1) * batch
@@ -268,7 +274,17 @@ if __name__ == "__main__":
         config = OmegaConf.to_container(cfg, resolve=True)
         env_cfg = registry.get_default_config(config["env"]["name"])
         env_cfg.impl = config["env"]["impl"]
+        if env_cfg.impl == "warp":  # MuJoCo Warp where it installs, else pure-JAX MJX
+            try:
+                import warp  # noqa: F401
+            except Exception:
+                print("env.impl=warp is unavailable here; using env.impl=jax.")
+                env_cfg.impl = "jax"
         env = registry.load(config["env"]["name"], config=env_cfg)
+        if env_cfg.impl == "warp":  # silence Warp's per-step notes on the capped solver iterations
+            model = env.unwrapped._mjx_model
+            quiet = model.opt.replace(_impl=model.opt._impl.replace(warn_overflow=0))
+            env.unwrapped._mjx_model = model.replace(opt=quiet)
         train(config, env, int(env_cfg.episode_length))
 
     main()
