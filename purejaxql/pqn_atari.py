@@ -812,7 +812,9 @@ def make_trainer(config: dict, log_fn: Callable | None = None) -> Trainer:
                 jax.debug.callback(log_fn, i, metrics, ordered=True)
             return runner, metrics
 
-        return jax.lax.scan(chunk, runner, jnp.arange(sizes["num_chunks"]))
+        # the config's precision wherever train is traced (run() also sets it globally)
+        with jax.default_matmul_precision(config["matmul_precision"]):
+            return jax.lax.scan(chunk, runner, jnp.arange(sizes["num_chunks"]))
 
     return Trainer(sizes, init_all, start, run_chunk, compile_chunk, train, network, info)
 

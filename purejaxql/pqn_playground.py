@@ -802,7 +802,9 @@ def make_trainer(config: dict, env=None, episode_length=None, log_fn: Callable |
                 jax.debug.callback(log_fn, i, metrics, ordered=True)
             return ts, metrics
 
-        return jax.lax.scan(chunk, init(seed), jnp.arange(sizes["num_chunks"]))
+        # the config's precision wherever train is traced (run() also sets it globally)
+        with jax.default_matmul_precision(config["matmul_precision"]):
+            return jax.lax.scan(chunk, init(seed), jnp.arange(sizes["num_chunks"]))
 
     return Trainer(sizes, init, run_chunk, train, policy, evaluate, vec_env, env, actor)
 

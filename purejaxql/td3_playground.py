@@ -736,15 +736,15 @@ def make_train(config: dict, env=None, episode_length=None, log_fn: Callable | N
         return jax.vmap(init)(seed_keys(seed, config["num_seeds"]))
 
     def train(seed):
-        ts = init_all(seed)
-
         def chunk(ts, i):
             ts, metrics = jax.vmap(run_chunk, in_axes=(0, None))(ts, i)
             if log_fn is not None:
                 jax.debug.callback(log_fn, i, metrics, ordered=True)
             return ts, metrics
 
-        return jax.lax.scan(chunk, ts, jnp.arange(sizes["num_chunks"]))
+        # the config's precision wherever train is traced (main also sets it globally)
+        with jax.default_matmul_precision(config["matmul_precision"]):
+            return jax.lax.scan(chunk, init_all(seed), jnp.arange(sizes["num_chunks"]))
 
     train.init = init_all  # for tests: what train starts from
     return train

@@ -450,3 +450,12 @@ def test_command_line_run(tmp_path):
                          capture_output=True, text=True, timeout=120, cwd=ROOT,
                          env={**os.environ, "PYTHONPATH": str(ROOT)})
     assert bad.returncode != 0 and "Unknown env 'Pongg-v5'" in bad.stderr
+
+
+@pytest.mark.parametrize("precision", ["highest", "default"])
+def test_make_train_applies_the_configs_matmul_precision_wherever_it_is_traced(precision):
+    config = atari_config("env_interface=xla", f"matmul_precision={precision}", env="LunarLander-v3")
+    text = jax.jit(pqn.make_train(config)).lower(config["seed"]).as_text()
+    dots = [line for line in text.splitlines() if "dot_general" in line]
+    assert dots and all(f"precision = [{precision.upper()}, {precision.upper()}]" in d
+                        for d in dots), dots[:3]

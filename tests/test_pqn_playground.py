@@ -372,3 +372,15 @@ def test_every_dm_control_task_loads_and_trains(task):
     for key in ("critic_loss", "actor_loss", "eval_return"):
         assert np.isfinite(np.asarray(metrics[key])).all(), key
     assert int(ts.update[0]) == 2
+
+
+@pytest.mark.parametrize("precision", ["highest", "default"])
+def test_make_train_applies_the_configs_matmul_precision_wherever_it_is_traced(precision):
+    # a notebook's jax.jit(make_train(config)) must not depend on the global precision that only
+    # run() sets (at 'default' NVIDIA GPUs may use TF32 for float32 matmuls)
+    config = compose(overrides=PENDULUM + ["alg.total_timesteps=2048", f"matmul_precision={precision}"])
+    env = GymnaxPendulum()
+    text = jax.jit(pqn.make_train(config, env=env, episode_length=env.episode_length)).lower(0).as_text()
+    dots = [line for line in text.splitlines() if "dot_general" in line]
+    assert dots and all(f"precision = [{precision.upper()}, {precision.upper()}]" in d
+                        for d in dots), dots[:3]
