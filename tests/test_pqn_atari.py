@@ -455,7 +455,9 @@ def test_command_line_run(tmp_path):
 @pytest.mark.parametrize("precision", ["highest", "default"])
 def test_make_train_applies_the_configs_matmul_precision_wherever_it_is_traced(precision):
     config = atari_config("env_interface=xla", f"matmul_precision={precision}", env="LunarLander-v3")
-    text = jax.jit(pqn.make_train(config)).lower(config["seed"]).as_text()
+    # traced under the opposite global precision: the config's must win either way
+    with jax.default_matmul_precision("default" if precision == "highest" else "highest"):
+        text = jax.jit(pqn.make_train(config)).lower(config["seed"]).as_text()
     dots = [line for line in text.splitlines() if "dot_general" in line]
     assert dots and all(f"precision = [{precision.upper()}, {precision.upper()}]" in d
                         for d in dots), dots[:3]

@@ -380,7 +380,9 @@ def test_make_train_applies_the_configs_matmul_precision_wherever_it_is_traced(p
     # run() sets (at 'default' NVIDIA GPUs may use TF32 for float32 matmuls)
     config = compose(overrides=PENDULUM + ["alg.total_timesteps=2048", f"matmul_precision={precision}"])
     env = GymnaxPendulum()
-    text = jax.jit(pqn.make_train(config, env=env, episode_length=env.episode_length)).lower(0).as_text()
+    # traced under the opposite global precision: the config's must win either way
+    with jax.default_matmul_precision("default" if precision == "highest" else "highest"):
+        text = jax.jit(pqn.make_train(config, env=env, episode_length=env.episode_length)).lower(0).as_text()
     dots = [line for line in text.splitlines() if "dot_general" in line]
     assert dots and all(f"precision = [{precision.upper()}, {precision.upper()}]" in d
                         for d in dots), dots[:3]
