@@ -67,3 +67,13 @@ def test_playground_simple_learns_pendulum():
     *_, history = simple.train(config, env, env.episode_length)
     # random policy: about -1250 on this adapter (measured in test_pqn_playground)
     assert history[-1][1] > -600, history
+    # the full script's schedule: num_evals evaluations, at the ends of its chunks
+    sizes = full.schedule_sizes(config)
+    assert [steps for steps, _ in history] == [
+        (i + 1) * sizes["updates_per_chunk"] * sizes["batch"] for i in range(sizes["num_chunks"])]
+
+
+def test_playground_simple_refuses_a_budget_below_one_update():
+    config = compose(overrides=["alg.num_envs=64", "alg.num_steps=16", "alg.total_timesteps=500"])
+    with pytest.raises(ValueError, match="smaller than one update"):
+        simple.train(config, GymnaxPendulum(), GymnaxPendulum.episode_length)

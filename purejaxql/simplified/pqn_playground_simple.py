@@ -118,8 +118,12 @@ def train(config, env, episode_length):
     batch = num_envs * num_steps
     # As in pqn_playground.py: whole evaluation intervals only, so the update count is rounded
     # down to a multiple of num_evals (the DM Control preset trains 1520 updates, not 1525).
-    num_evals = min(config["num_evals"], int(alg["total_timesteps"]) // batch)
-    eval_every = int(alg["total_timesteps"]) // batch // num_evals
+    updates = int(alg["total_timesteps"]) // batch
+    if updates < 1:
+        raise ValueError(f"alg.total_timesteps is smaller than one update ({batch} env steps = "
+                         f"num_envs x num_steps); raise it or use fewer envs or steps.")
+    num_evals = min(config["num_evals"], updates)
+    eval_every = updates // num_evals
     num_updates = eval_every * num_evals
     low, high = float(alg["action_low"]), float(alg["action_high"])
     scale = (high - low) / 2
