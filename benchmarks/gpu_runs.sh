@@ -100,11 +100,13 @@ for run in sorted(Path(sys.argv[1]).glob("cheetah_*gpu")):
           f"{'not reached' if hit is None else f'{hit:.0f} s'} | {s['final_eval_mean']:.1f} |")
 PY
     ;;
-  wait)  # keep the machine busy for SECONDS, printing progress, then collect into OUT
+  wait)  # keep the machine busy for SECONDS, printing progress, then collect into OUT; it also
+         # collects every minute, so a call cut off by its time limit still brings back recent files
     runs=$1; secs=$2; out=$3
-    end=$((SECONDS + secs))
+    end=$((SECONDS + secs)); last=$SECONDS
     while [ $SECONDS -lt $end ]; do
-      sleep 30
+      sleep 10
+      if [ $((SECONDS - last)) -ge 60 ]; then bash "$0" collect "$runs" "$out/runs.tgz"; last=$SECONDS; fi
       # anchored: a shell whose command line merely mentions the script must not count
       if ! pgrep -f "^python[0-9.]* (purejaxql|benchmarks)/" > /dev/null; then echo "all runs finished"; break; fi
     done
