@@ -568,6 +568,7 @@ class Trainer(NamedTuple):
     train: Callable  # train(seed) -> (final Runner, metrics [chunks, seeds]): every chunk in one jit
     network: nn.Module
     info: EnvInfo
+    env_seconds: Callable  # host: () -> seconds spent inside the envs' step so far; else None
 
 
 def seed_keys(seed, num_seeds: int):
@@ -725,12 +726,18 @@ def make_trainer(config: dict, log_fn: Callable | None = None) -> Trainer:
     jit_finish = jax.jit(lambda runner, ts, eps, steps, learn_key: finish(
         runner, ts, eps, *record_all(runner, steps), learn_key))
 
+    env_clock = [0.0]  # host: seconds inside env_step_fn (summary.json: env_step_seconds)
+
     def host_update(runner: Runner):  # host: the envs step in Python between jitted calls
         ts, eps, step_keys, learn_key = jit_begin(runner)
         obs, steps = runner.obs, []
         for t in range(num_steps):
             q, action = jit_act(ts.params, obs, step_keys, np.int32(t), eps)
-            out = jax.device_put(env_step_fn(np.asarray(action).reshape(-1)))  # one sync a step
+            actions = np.asarray(action).reshape(-1)  # waits for the policy step: one sync a step
+            t0 = time.perf_counter()
+            out = env_step_fn(actions)
+            env_clock[0] += time.perf_counter() - t0
+            out = jax.device_put(out)
             steps.append((action, q, out))
             obs = out[0]
         return jit_finish(runner, ts, eps, steps, learn_key)
@@ -816,7 +823,8 @@ def make_trainer(config: dict, log_fn: Callable | None = None) -> Trainer:
         with jax.default_matmul_precision(config["matmul_precision"]):
             return jax.lax.scan(chunk, runner, jnp.arange(sizes["num_chunks"]))
 
-    return Trainer(sizes, init_all, start, run_chunk, compile_chunk, train, network, info)
+    return Trainer(sizes, init_all, start, run_chunk, compile_chunk, train, network, info,
+                   lambda: env_clock[0] if host else None)
 
 
 def make_train(config: dict, log_fn: Callable | None = None):
@@ -1171,6 +1179,7 @@ def run(config: dict, run_dir: Path) -> dict:
         finals.append(scored[-1]["eval_return"] if scored else float("nan"))
     mean = float(np.nanmean(finals)) if np.isfinite(finals).any() else float("nan")
     env_steps = sizes["num_updates"] * sizes["batch"]
+    env_s = trainer.env_seconds()
     summary = dict(
         algorithm=ALGORITHM, env=config["env"], seeds=seeds, final_eval_return=nan_to_none(finals),
         final_eval_mean=nan_to_none([mean])[0],
@@ -1180,6 +1189,8 @@ def run(config: dict, run_dir: Path) -> dict:
         steps_per_second=env_steps * config["num_seeds"] / wall, env_backend=trainer.info.backend,
         env_interface=env_interface(config, trainer.info.backend),
         reward_mismatch_steps=int(sum(r["reward_mismatch"] for r in logger.rows)),
+        # host loop: the time inside the envs' step, and its share of this process's training
+        env_step_seconds=env_s, env_step_share=None if env_s is None else env_s / (wall - elapsed),
         resumed_at_chunk=start if resume else None,
         device=str(jax.devices()[0].device_kind), backend=jax.default_backend())
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=2))

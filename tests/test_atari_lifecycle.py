@@ -113,6 +113,16 @@ def test_crash_leaves_the_last_checkpoint_and_the_rows_logged_after_it(resumed):
                 f"['{p}']" for p in k.split("/")[1:])][i], v, err_msg=k)
 
 
+def test_host_loop_reports_the_time_inside_the_env_step(resumed):
+    """summary.json of a host-loop run: the seconds this process spent inside the envs' step
+    during training, and their share of this process's training time (a resumed run's
+    train_seconds also counts the time before the crash, its checkpoint's wall_time)."""
+    s, before = resumed.summary, resumed.crashed["meta"]["wall_time"]
+    assert s["env_interface"] == "host" and s["env_step_seconds"] > 0
+    assert 0 < s["env_step_share"] < 1
+    assert s["env_step_share"] == pytest.approx(s["env_step_seconds"] / (s["train_seconds"] - before))
+
+
 def test_refusals_in_one_sentence(resumed, tmp_path):
     assert resumed.refusals["fresh"] == (
         f"{resumed.dir} already holds a run's checkpoint; pass resume=true to continue it, or "

@@ -441,6 +441,7 @@ def test_command_line_run(tmp_path):
     summary = json.loads((out / "summary.json").read_text())
     assert summary["env"] == "LunarLander-v3" and summary["env_steps"] == 256
     assert summary["env_interface"] == "xla"
+    assert summary["env_step_seconds"] is None and summary["env_step_share"] is None  # host only
     from safetensors.numpy import load_file
 
     tensors = load_file(str(out / "params_seed0.safetensors"))
