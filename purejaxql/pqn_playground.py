@@ -969,7 +969,7 @@ def load_checkpoint(run_dir: Path, template, fresh_init: Callable | None = None
                     ) -> tuple[TrainState, dict]:
     """The TrainState saved by save_checkpoint, in the structure of `template` (e.g. the
     jax.eval_shape of init), and the checkpoint's metadata. A checkpoint saved without env
-    states takes them from `fresh_init()`, a newly initialised TrainState."""
+    states takes them from `fresh_init(meta)`, a newly initialised TrainState."""
     from safetensors import safe_open
 
     paths, treedef = jax.tree_util.tree_flatten_with_path(template)
@@ -983,7 +983,7 @@ def load_checkpoint(run_dir: Path, template, fresh_init: Callable | None = None
                 raise ConfigError(f"The checkpoint in {run_dir} holds no env states and no fresh "
                                   f"ones were given.")
             fresh = {jax.tree_util.keystr(p): x  # on the host, placed like the loaded leaves
-                     for p, x in jax.tree_util.tree_flatten_with_path(to_host(fresh_init()))[0]}
+                     for p, x in jax.tree_util.tree_flatten_with_path(to_host(fresh_init(meta)))[0]}
         for path, spec in paths:
             name = jax.tree_util.keystr(path)
             if fresh and name.startswith(ENV_LEAVES):
@@ -997,6 +997,14 @@ def load_checkpoint(run_dir: Path, template, fresh_init: Callable | None = None
                     f"expected {spec.dtype}{list(spec.shape)}).")
             leaves.append(jax.device_put(x))
     return jax.tree_util.tree_unflatten(treedef, leaves), meta
+
+
+def fresh_envs(trainer: Trainer, seed: int, meta: dict) -> TrainState:
+    """A new TrainState for a resume without env states, its env reset keys folded with the
+    chunks done, so that the envs' episodes do not repeat the first chunks' resets."""
+    ts = jax.jit(trainer.init)(seed)
+    rng = jax.vmap(jax.random.fold_in, (0, None))(ts.env_state.rng, meta["chunks_done"])
+    return ts._replace(env_state=ts.env_state._replace(rng=rng))
 
 
 def config_difference(saved: dict, config: dict) -> str | None:
@@ -1131,7 +1139,7 @@ def run(config: dict, run_dir: Path, env=None, episode_length=None) -> dict:
     ts, rows, start, elapsed = None, None, 0, 0.0
     if resume:
         ts, meta = load_checkpoint(run_dir, jax.eval_shape(trainer.init, config["seed"]),
-                                   lambda: jax.jit(trainer.init)(config["seed"]))
+                                   lambda meta: fresh_envs(trainer, config["seed"], meta))
         rows = truncate_metrics(run_dir / "metrics.csv", meta["update"])
         start, elapsed = meta["chunks_done"], meta["wall_time"]
         print(f"Resuming {run_dir} after chunk {start}/{sizes['num_chunks']} (update "
