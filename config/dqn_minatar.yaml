@@ -6,6 +6,7 @@ env: Breakout-MinAtar
 
 seed: 0
 num_seeds: 1                # seeds vmapped in one jit (seed, seed+1, ...)
+matmul_precision: default   # 'highest' forces float32 matmuls on GPUs (slower; JAX's default allows TF32)
 num_evals: 20               # greedy evaluations during training (the last is the final one)
 
 wandb:

@@ -500,7 +500,9 @@ def make_train(config: dict, log_fn: Callable | None = None, env=None):
                 jax.debug.callback(log_fn, i, metrics, ordered=True)
             return ts, metrics
 
-        return jax.lax.scan(chunk, ts, jnp.arange(sizes["num_chunks"]))
+        # the config's precision wherever train is traced (run() also sets it globally)
+        with jax.default_matmul_precision(config["matmul_precision"]):
+            return jax.lax.scan(chunk, ts, jnp.arange(sizes["num_chunks"]))
 
     return train
 
@@ -617,6 +619,7 @@ def run(config: dict, run_dir: Path) -> dict:
     sizes = schedule_sizes(config)
     logger = RunLogger(config, sizes, run_dir, wandb_run)
     train = make_train(config, log_fn=logger)
+    jax.config.update("jax_default_matmul_precision", config["matmul_precision"])
     print(f"Compiling ({sizes['num_updates']} iterations of {sizes['batch']} env steps and "
           f"{config['alg']['num_grad_steps']} gradient step(s), {config['num_seeds']} seed(s), "
           f"{sizes['num_chunks']} evaluations)...")

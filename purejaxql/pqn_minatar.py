@@ -543,7 +543,9 @@ def make_trainer(config: dict, env=None, log_fn: Callable | None = None) -> Trai
                 jax.debug.callback(log_fn, i, metrics, ordered=True)
             return ts, metrics
 
-        return jax.lax.scan(chunk, init_seeds(seed), jnp.arange(sizes["num_chunks"]))
+        # the config's precision wherever train is traced (run() also sets it globally)
+        with jax.default_matmul_precision(config["matmul_precision"]):
+            return jax.lax.scan(chunk, init_seeds(seed), jnp.arange(sizes["num_chunks"]))
 
     return Trainer(sizes, init_seeds, run_chunk, train, evaluate, network)
 
@@ -842,6 +844,7 @@ def run(config: dict, run_dir: Path, env=None) -> dict:
                                id=id_file.read_text().strip(), resume="allow")
     trainer = make_trainer(config, env)
     sizes = trainer.sizes
+    jax.config.update("jax_default_matmul_precision", config["matmul_precision"])
     t = time.time()
     ts, rows, start, elapsed = jax.jit(trainer.init)(config["seed"]), None, 0, 0.0
     if resume:  # the checkpoint's arrays, placed (sharded) exactly as a fresh state's
