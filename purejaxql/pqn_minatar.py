@@ -844,7 +844,8 @@ def run(config: dict, run_dir: Path, env=None) -> dict:
                                id=id_file.read_text().strip(), resume="allow")
     trainer = make_trainer(config, env)
     sizes = trainer.sizes
-    jax.config.update("jax_default_matmul_precision", config["matmul_precision"])
+    # a run from before the key existed (2026-12-20), resumed, goes on at JAX's default
+    jax.config.update("jax_default_matmul_precision", config.get("matmul_precision", "default"))
     t = time.time()
     ts, rows, start, elapsed = jax.jit(trainer.init)(config["seed"]), None, 0, 0.0
     if resume:  # the checkpoint's arrays, placed (sharded) exactly as a fresh state's
