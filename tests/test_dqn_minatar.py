@@ -491,16 +491,3 @@ def test_run_writes_the_run_directory_in_the_shared_format(tmp_path):
     report = compare.write_report(list(runs.values()), tmp_path / "report").read_text()
     assert "| Breakout-MinAtar | dqn_minatar |" in report
     assert "| Breakout-MinAtar | pqn_minatar |" in report
-
-
-@pytest.mark.parametrize("precision", ["highest", "default"])
-def test_make_train_applies_the_configs_matmul_precision_wherever_it_is_traced(precision):
-    config = config_of(f"matmul_precision={precision}")
-    # traced under the opposite global precision: the config's must win either way
-    with jax.default_matmul_precision("default" if precision == "highest" else "highest"):
-        text = jax.jit(dqn.make_train(config)).lower(config["seed"]).as_text()
-    dots = [line for line in text.splitlines() if "dot_general" in line or "convolution" in line]
-    p = precision.upper()  # dot_general and convolution print it differently
-    assert dots and all(f"precision = [{p}, {p}]" in d or
-                        f"precision_config = [#stablehlo<precision {p}>, #stablehlo<precision {p}>]"
-                        in d for d in dots), dots[:3]

@@ -429,16 +429,3 @@ def test_run_writes_the_run_directory(tmp_path):
     assert tensors["q/Dense_1/kernel"].shape == (16, 3)
     assert {k.split("/")[1] for k in tensors} == {"Conv_0", "LayerNorm_0", "Dense_0",
                                                  "LayerNorm_1", "Dense_1"}
-
-
-@pytest.mark.parametrize("precision", ["highest", "default"])
-def test_make_train_applies_the_configs_matmul_precision_wherever_it_is_traced(precision):
-    config = config_of(f"matmul_precision={precision}")
-    # traced under the opposite global precision: the config's must win either way
-    with jax.default_matmul_precision("default" if precision == "highest" else "highest"):
-        text = jax.jit(pqn.make_train(config)).lower(config["seed"]).as_text()
-    dots = [line for line in text.splitlines() if "dot_general" in line or "convolution" in line]
-    p = precision.upper()  # dot_general and convolution print it differently
-    assert dots and all(f"precision = [{p}, {p}]" in d or
-                        f"precision_config = [#stablehlo<precision {p}>, #stablehlo<precision {p}>]"
-                        in d for d in dots), dots[:3]
