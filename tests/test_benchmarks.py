@@ -119,3 +119,29 @@ def test_minatar_baselines_runs_every_algorithm_and_reports(tmp_path):
         assert (tmp_path / "out" / alg / "Breakout-MinAtar" / "summary.json").exists(), stdout
     assert (tmp_path / "out" / "report" / "report.md").exists()
     assert "exited with status" not in stdout
+
+
+def test_playground_baselines_runs_every_algorithm_skips_finished_runs_and_reports(tmp_path):
+    out = tmp_path / "out"
+    env = dict(TASKS="CartpoleBalance", SEEDS="0", STEPS="80", NUM_EVALS="2", PPO_EVALS="1",
+               PPO_RESETS="0", PYTHON=sys.executable,
+               EXTRA_pqn_playground="alg.num_envs=8 alg.num_steps=5 alg.num_minibatches=2 "
+                                    "alg.num_eval_envs=4 alg.actor_hidden=[16] alg.critic_hidden=[16]",
+               EXTRA_td3_playground="alg.num_envs=8 alg.batch_size=16 alg.buffer_size=64 "
+                                    "alg.num_updates=1 alg.learning_starts=3 alg.num_eval_envs=4 "
+                                    "alg.actor_hidden=[16] alg.critic_hidden=[16]",
+               EXTRA_ppo_playground="ppo.num_envs=8 ppo.batch_size=8 ppo.num_minibatches=2 "
+                                    "ppo.unroll_length=5 ppo.num_updates_per_batch=1 "
+                                    "ppo.num_eval_envs=4 ppo.episode_length=100 "
+                                    "ppo.network_factory.policy_hidden_layer_sizes=[16] "
+                                    "ppo.network_factory.value_hidden_layer_sizes=[16]")
+    stdout = run("bash", "benchmarks/playground_baselines.sh", str(out), "env.impl=jax",
+                 timeout=1800, env=env)
+    for alg in ("pqn_playground", "ppo_playground", "td3_playground"):
+        summary = json.loads((out / alg / "CartpoleBalance" / "s0" / "summary.json").read_text())
+        assert summary["env_steps"] == 80, (alg, summary)
+    report = (out / "report" / "report.md").read_text()
+    assert "CartpoleBalance" in report and "exited with status" not in stdout
+    # a second call finds every run done and only rebuilds the report
+    again = run("bash", "benchmarks/playground_baselines.sh", str(out), timeout=600, env=env)
+    assert again.count("done before, skipped") == 3, again
