@@ -114,17 +114,22 @@ def test_resume_from_a_checkpoint_without_env_states(full_run, tmp_path, monkeyp
     assert any(".actor_opt" in k for k in saved) and ".rng" in saved
     assert not any(k.startswith(pqn.ENV_LEAVES) for k in saved)
     assert len(saved) < len(tensors(full_run / pqn.CHECKPOINT))
-    # the fresh env states get reset keys of their own, not those of the run's first chunks
-    trainer = pqn.make_trainer(compose(overrides=light), **ENV)
-    first = jax.jit(trainer.init)(5)
-    ts, meta = pqn.load_checkpoint(tmp_path, jax.eval_shape(trainer.init, 5),
-                                   lambda meta: pqn.fresh_envs(trainer, 5, meta))
+    loaded, load = [], pqn.load_checkpoint  # what run's resume loads, fresh env states included
+
+    def spy(*args):
+        ts, meta = load(*args)
+        loaded.append((jax.device_get(ts), meta))  # a copy: run's first chunk donates ts
+        return ts, meta
+
+    monkeypatch.setattr(pqn, "load_checkpoint", spy)
+    summary = pqn.run(compose(overrides=light + ["resume=true"]), tmp_path, **ENV)
+    # the fresh env states got reset keys of their own, not those of the run's first chunks
+    (ts, meta), = loaded
+    first = jax.jit(pqn.make_trainer(compose(overrides=light), **ENV).init)(5)
     assert meta["chunks_done"] == 2 and ts.env_state.rng.shape == first.env_state.rng.shape
     assert not np.any(np.all(np.asarray(ts.env_state.rng) == np.asarray(first.env_state.rng), -1))
     np.testing.assert_array_equal(ts.env_state.steps, first.env_state.steps)
     np.testing.assert_array_equal(ts.update, [4, 4])  # the rest comes from the checkpoint
-
-    summary = pqn.run(compose(overrides=light + ["resume=true"]), tmp_path, **ENV)
     rows, full = metrics_without_wall_time(tmp_path), metrics_without_wall_time(full_run)
     assert [(int(r["seed"]), int(r["update"])) for r in rows] == \
         [(s, u) for u in range(2, 13, 2) for s in (5, 6)]
