@@ -236,10 +236,29 @@ def write_report(runs, out_dir, max_score: dict | None = None, late: int = 1) ->
         ok = v[np.isfinite(v)]
         if maxes[task] > 0 and len(ok):
             by_group[domains[task], alg][task] = ok / maxes[task]
+    # An IQM compares algorithms only over the same tasks: in a domain where they cover
+    # different tasks, each algorithm's IQM is taken over the tasks all of them have.
+    iqm_notes = []
+    for domain in sorted({d for d, _ in by_group}):
+        groups = {alg: scores for (d, alg), scores in by_group.items() if d == domain}
+        common = set.intersection(*(set(scores) for scores in groups.values()))
+        extra = sorted({t for scores in groups.values() for t in scores} - common)
+        if not extra:
+            continue
+        if not common:
+            iqm_notes.append(f"{domain}: the algorithms share no task, so each IQM is over that "
+                             "algorithm's own tasks and they are not comparable.")
+            continue
+        for alg, scores in groups.items():
+            by_group[domain, alg] = {t: v for t, v in scores.items() if t in common}
+        iqm_notes.append(f"{domain}: over the {len(common)} task(s) every algorithm has; left out "
+                         f"{', '.join(extra)}.")
     for (domain, alg), scores in sorted(by_group.items()):
         m, lo, hi = stratified_bootstrap_iqm(scores)
         n = sum(len(v) for v in scores.values())
         lines.append(f"| {domain} | {alg} | {m:.3f} | [{lo:.3f}, {hi:.3f}] | {len(scores)} | {n} |")
+    if iqm_notes:
+        lines += ["", "Tasks not run by every algorithm are left out of the IQM: " + " ".join(iqm_notes)]
     lines += ["", "## Max scores used for normalisation", "", "| task | domain | max score |",
               "|---|---|---|"]
     lines += [f"| {t} | {domains[t]} | {maxes[t]:g} |" for t in sorted(maxes)]

@@ -114,9 +114,11 @@ def test_report_and_curves(tree, tmp_path):
     assert "| CheetahRun | sac | 300.00 |" in text
     assert "| WalkerWalk | pqn_playground | 850.00 |" in text
     assert "| Breakout-MinAtar | pqn_minatar | 6.00 |" in text
-    # dm_control pqn_playground: scores 0.5 0.6 0.7 0.8 0.9 -> IQM of the middle = 0.7
-    pooled = np.array([0.5, 0.7, 0.6, 0.8, 0.9])
-    assert f"| dm_control | pqn_playground | {stats.trim_mean(pooled, 0.25):.3f} |" in text
+    # dm_control: sac ran CheetahRun only, so both IQMs are over CheetahRun (pqn_playground's
+    # WalkerWalk left out, and said so): pqn 0.5 0.7 0.6 (trimming 25% of 3 removes none)
+    assert "| dm_control | pqn_playground | 0.600 | " in text and "| 1 | 3 |" in text
+    assert "| dm_control | sac | 0.300 | " in text
+    assert "dm_control: over the 1 task(s) every algorithm has; left out WalkerWalk." in text
     assert "| minatar | pqn_minatar | 0.600 |" in text  # 4 8 6 / 10 -> IQM of 3 = 0.6
     assert "| CheetahRun | dm_control | 1000 |" in text
     assert "| Breakout-MinAtar | minatar | 10 |" in text
@@ -236,3 +238,25 @@ def test_env_steps_column_and_unequal_budgets(tmp_path):
     assert [compare._count(n) for n in (512, 4040, 49152000, 5e7, 1.5e9, 999.6, 999500)] == [
         "512", "4.04k", "49.2M", "50M", "1.5B", "1k", "1M"]
     assert "not at an equal budget: CheetahRun (ppo 2k, pqn_playground 4k); Pong-v5" in text
+
+
+def test_iqm_only_over_tasks_every_algorithm_has(tmp_path):
+    """Pooled over all its tasks, an algorithm run on an extra easy task would look better than one
+    that was not: the IQM of each algorithm in a domain is over the tasks all of them have."""
+    runs = tmp_path / "runs"
+    make_run(runs / "a" / "CheetahRun" / "r", {"name": "CheetahRun"}, {0: [100, 200], 1: [100, 400]},
+             algorithm="a")
+    make_run(runs / "a" / "CartpoleBalance" / "r", {"name": "CartpoleBalance"},
+             {0: [900, 1000], 1: [900, 1000]}, algorithm="a")
+    make_run(runs / "b" / "CheetahRun" / "r", {"name": "CheetahRun"}, {0: [100, 300], 1: [100, 500]},
+             algorithm="b")
+    text = compare.write_report(compare.load_runs([runs]), tmp_path / "report").read_text()
+    assert "| dm_control | a | 0.300 | " in text  # 0.2, 0.4; not 0.7 with CartpoleBalance's 1.0s
+    assert "| dm_control | b | 0.400 | " in text
+    assert "left out CartpoleBalance." in text
+    # algorithms with no task in common: each IQM over its own tasks, flagged as not comparable
+    make_run(runs / "c" / "WalkerWalk" / "r", {"name": "WalkerWalk"}, {0: [1, 100]}, algorithm="c")
+    text = compare.write_report(compare.load_runs([runs / "b", runs / "c"]),
+                                tmp_path / "report2").read_text()
+    assert "| dm_control | b | 0.400 | " in text and "| dm_control | c | 0.100 | " in text
+    assert "the algorithms share no task" in text
