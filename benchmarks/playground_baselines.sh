@@ -1,19 +1,22 @@
 #!/usr/bin/env bash
-# PQN vs Playground's Brax PPO vs TD3 on DM Control tasks at equal env steps, one seed per run,
+# PQN vs Playground's Brax PPO vs TD3 on DM Control tasks at equal env steps, 2 seeds each,
 # each algorithm with its preset (config/playground, playground_ppo, playground_td3); then
 # purejaxql.compare's report over all runs (--late 3).
 #
 #   bash benchmarks/playground_baselines.sh OUT_DIR [extra Hydra overrides for every run]
 #
 # Runs go to OUT_DIR/<algorithm>/<task>/s<seed>/ (the usual run directory), each run's console
-# output to OUT_DIR/logs/<algorithm>_<task>_s<seed>.log, the report to OUT_DIR/report/. The runs
-# go one after another (clean wall-clock for the curves against time), seed by seed, task by
-# task with all algorithms, so a session that stops early still holds complete comparisons; a
+# output to OUT_DIR/logs/<algorithm>_<task>_s<seed>.log, the report to OUT_DIR/report/. PQN and
+# TD3 (VMAP) train all seeds vmapped in one run, OUT_DIR/<algorithm>/<task>/s0-1/ (num_seeds=2:
+# one compile, and the GPU runs both at once); Brax's PPO takes one seed per run. The runs
+# go one after another (clean wall-clock for the curves against time), task by task with all
+# algorithms and seeds, so a session that stops early still holds complete comparisons; a
 # run whose summary.json exists is skipped, so calling the script again on the same OUT_DIR
 # (or on one holding the finished runs' small files, brought back from another machine) goes on
 # with the rest. An unfinished run starts again from the beginning: each is a fresh process.
 # Environment: TASKS, ALGS, SEEDS ("0 1"), STEPS (49152000: whole evaluation intervals for all
-# three), NUM_EVALS (20, PQN's and TD3's evaluations), PPO_EVALS and PPO_RESETS (11 and 5, Brax's
+# three), VMAP ("pqn_playground td3_playground"; "" gives every seed its own run; vmapped seeds
+# must be consecutive), NUM_EVALS (20, PQN's and TD3's evaluations), PPO_EVALS and PPO_RESETS (11 and 5, Brax's
 # num_evals and num_resets_per_eval), PYTHON (python3), EXTRA_<algorithm> (more
 # overrides for that algorithm's runs only, e.g. EXTRA_ppo_playground="ppo.num_envs=256");
 # REPORT_ONLY=1 only rebuilds the report.
@@ -23,6 +26,7 @@ shift
 TASKS=${TASKS:-"CheetahRun WalkerRun CartpoleSwingup HopperHop FingerSpin"}
 ALGS=${ALGS:-"pqn_playground ppo_playground td3_playground"}
 SEEDS=${SEEDS:-"0 1"}
+VMAP=${VMAP-"pqn_playground td3_playground"}
 STEPS=${STEPS:-49152000}
 PYTHON=${PYTHON:-python3}
 NUM_EVALS=${NUM_EVALS:-20}; PPO_EVALS=${PPO_EVALS:-11}; PPO_RESETS=${PPO_RESETS:-5}
@@ -37,20 +41,32 @@ budget() {  # the Hydra overrides that set one algorithm's env-step budget
 }
 
 if [ "${REPORT_ONLY:-0}" != 1 ]; then
-  for seed in $SEEDS; do
-    for task in $TASKS; do
-      for alg in $ALGS; do
-        dir="$out/$alg/$task/s$seed"
-        if [ -f "$dir/summary.json" ]; then echo "== $alg $task seed $seed: done before, skipped"; continue; fi
-        log="$out/logs/${alg}_${task}_s${seed}.log"
-        echo "== $alg $task seed $seed ($(date +%H:%M:%S))"
+  read -r -a seeds <<< "$SEEDS"
+  if [ -n "$VMAP" ] && [ "${seeds[*]}" != "$(seq -s ' ' "${seeds[0]}" $((seeds[0] + ${#seeds[@]} - 1)))" ]; then
+    echo "SEEDS ($SEEDS) must be consecutive integers when VMAP is set (a run with seed=s num_seeds=n trains s..s+n-1); set VMAP=\"\" to run each seed on its own."
+    exit 2
+  fi
+  for task in $TASKS; do
+    for alg in $ALGS; do
+      for seed in "${seeds[@]}"; do
+        if [[ " $VMAP " == *" $alg "* ]]; then  # all seeds in one run, at the first seed's turn
+          [ "$seed" = "${seeds[0]}" ] || continue
+          n=${#seeds[@]}; name="s$seed"; [ "$n" -gt 1 ] && name="s$seed-${seeds[n-1]}"
+          seeds_arg="num_seeds=$n"
+        else
+          n=1; name="s$seed"; seeds_arg=""
+        fi
+        dir="$out/$alg/$task/$name"
+        if [ -f "$dir/summary.json" ]; then echo "== $alg $task $name: done before, skipped"; continue; fi
+        log="$out/logs/${alg}_${task}_${name}.log"
+        echo "== $alg $task $name ($(date +%H:%M:%S))"
         extra="EXTRA_$alg"
-        # shellcheck disable=SC2046,SC2086  # budget's and EXTRA's words are separate overrides
-        "$PYTHON" "purejaxql/$alg.py" env="$task" seed="$seed" $(budget "$alg") ${!extra:-} \
+        # shellcheck disable=SC2046,SC2086  # budget's, seeds_arg's and EXTRA's words are separate overrides
+        "$PYTHON" "purejaxql/$alg.py" env="$task" seed="$seed" $seeds_arg $(budget "$alg") ${!extra:-} \
           hydra.run.dir="$dir" "$@" > "$log" 2>&1
         status=$?
         grep -a -E "^Compiled|^Final|Error|error" "$log" | tail -n 3
-        [ $status -eq 0 ] || echo "!! $alg $task seed $seed exited with status $status (see $log)"
+        [ $status -eq 0 ] || echo "!! $alg $task $name exited with status $status (see $log)"
       done
     done
   done

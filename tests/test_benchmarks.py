@@ -2,6 +2,7 @@
 script's API breaks here rather than on the GPU machine (where a session's minutes are few).
 Deselected by default (a few minutes); run before a GPU session with `pytest -m benchmarks`."""
 
+import csv
 import json
 import os
 import subprocess
@@ -123,7 +124,7 @@ def test_minatar_baselines_runs_every_algorithm_and_reports(tmp_path):
 
 def test_playground_baselines_runs_every_algorithm_skips_finished_runs_and_reports(tmp_path):
     out = tmp_path / "out"
-    env = dict(TASKS="CartpoleBalance", SEEDS="0", STEPS="80", NUM_EVALS="2", PPO_EVALS="1",
+    env = dict(TASKS="CartpoleBalance", SEEDS="0 1", STEPS="80", NUM_EVALS="2", PPO_EVALS="1",
                PPO_RESETS="0", PYTHON=sys.executable,
                EXTRA_pqn_playground="alg.num_envs=8 alg.num_steps=5 alg.num_minibatches=2 "
                                     "alg.num_eval_envs=4 alg.actor_hidden=[16] alg.critic_hidden=[16]",
@@ -137,11 +138,27 @@ def test_playground_baselines_runs_every_algorithm_skips_finished_runs_and_repor
                                     "ppo.network_factory.value_hidden_layer_sizes=[16]")
     stdout = run("bash", "benchmarks/playground_baselines.sh", str(out), "env.impl=jax",
                  timeout=1800, env=env)
-    for alg in ("pqn_playground", "ppo_playground", "td3_playground"):
-        summary = json.loads((out / alg / "CartpoleBalance" / "s0" / "summary.json").read_text())
-        assert summary["env_steps"] == 80, (alg, summary)
+    # PQN and TD3 train both seeds vmapped in one run, PPO one run per seed
+    runs = {"pqn_playground": ["s0-1"], "ppo_playground": ["s0", "s1"], "td3_playground": ["s0-1"]}
+    for alg, names in runs.items():
+        assert sorted(p.name for p in (out / alg / "CartpoleBalance").iterdir()) == names, alg
+        seeds = set()
+        for name in names:
+            run_dir = out / alg / "CartpoleBalance" / name
+            summary = json.loads((run_dir / "summary.json").read_text())
+            assert summary["env_steps"] == 80, (alg, summary)
+            with open(run_dir / "metrics.csv") as f:
+                seeds |= {int(r["seed"]) for r in csv.DictReader(f)}
+        assert seeds == {0, 1}, (alg, seeds)
     report = (out / "report" / "report.md").read_text()
-    assert "CartpoleBalance" in report and "exited with status" not in stdout
+    assert "exited with status" not in stdout
+    rows = [line for line in report.splitlines() if line.startswith("| CartpoleBalance |")
+            and "_playground |" in line]  # the final-return table (the max-score table has no algorithm)
+    assert len(rows) == 3 and all(line.split("|")[5].strip() == "2" for line in rows), report
     # a second call finds every run done and only rebuilds the report
     again = run("bash", "benchmarks/playground_baselines.sh", str(out), timeout=600, env=env)
-    assert again.count("done before, skipped") == 3, again
+    assert again.count("done before, skipped") == 4, again
+    # vmapped seeds must be consecutive: refused before any run starts
+    bad = subprocess.run(["bash", "benchmarks/playground_baselines.sh", str(tmp_path / "bad")],
+                         capture_output=True, text=True, env={**os.environ, **env, "SEEDS": "0 2"})
+    assert bad.returncode == 2 and "must be consecutive" in bad.stdout, bad
