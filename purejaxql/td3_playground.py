@@ -124,6 +124,10 @@ def validate(config: dict) -> None:
         raise ConfigError(
             f"alg.truncation must be 'bootstrap' or 'terminal', got {alg['truncation']!r}."
         )
+    if alg["compute_dtype"] not in ("bfloat16", "float32"):
+        raise ConfigError(
+            f"alg.compute_dtype must be 'bfloat16' or 'float32', got {alg['compute_dtype']!r}."
+        )
     if not 0.0 < alg["tau"] <= 1.0:
         raise ConfigError(f"alg.tau must lie in (0, 1], got {alg['tau']!r}.")
     if not 0.0 < alg["gamma"] <= 1.0:
@@ -193,16 +197,27 @@ def load_playground(env_cfg: dict, domain: str):
 # ----------------------------------------------------------------------------------------------
 
 
+def dense(features: int, dtype: str, **kwargs) -> nn.Dense:
+    """A Dense layer computing in `dtype` (alg.compute_dtype), its parameters kept in float32.
+    bfloat16 is FastTD3's mixed precision (autocast to bf16): bf16 operands with float32
+    accumulation on the GPU's tensor cores, at the default precision whatever the global one
+    (which stays at the config's matmul_precision for the physics)."""
+    if dtype == "float32":
+        return nn.Dense(features, **kwargs)
+    return nn.Dense(features, dtype=jnp.dtype(dtype), precision=jax.lax.Precision.DEFAULT, **kwargs)
+
+
 class MLP(nn.Module):
     hidden: Sequence[int]
     layer_norm: bool = True
+    dtype: str = "float32"
 
     @nn.compact
     def __call__(self, x):
         for width in self.hidden:
-            x = nn.Dense(width)(x)
-            if self.layer_norm:
-                x = nn.LayerNorm()(x)
+            x = dense(width, self.dtype)(x)
+            if self.layer_norm:  # in float32, as under autocast
+                x = nn.LayerNorm(dtype=jnp.float32)(x)
             x = nn.relu(x)
         return x
 
@@ -218,12 +233,13 @@ class Actor(nn.Module):
     init_scale: float = 0.01
     low: float = -1.0
     high: float = 1.0
+    dtype: str = "float32"
 
     @nn.compact
     def __call__(self, obs):
-        x = MLP(self.hidden, self.layer_norm)(obs)
-        x = nn.Dense(self.action_dim, kernel_init=nn.initializers.normal(self.init_scale),
-                     bias_init=nn.initializers.zeros)(x)
+        x = MLP(self.hidden, self.layer_norm, self.dtype)(obs)
+        x = dense(self.action_dim, self.dtype, kernel_init=nn.initializers.normal(self.init_scale),
+                  bias_init=nn.initializers.zeros)(x).astype(jnp.float32)
         return self.low + (jnp.tanh(x) + 1.0) * 0.5 * (self.high - self.low)
 
 
@@ -232,11 +248,12 @@ class Critic(nn.Module):
 
     hidden: Sequence[int]
     layer_norm: bool = True
+    dtype: str = "float32"
 
     @nn.compact
     def __call__(self, obs, action):
-        x = MLP(self.hidden, self.layer_norm)(jnp.concatenate([obs, action], axis=-1))
-        return nn.Dense(1)(x)[..., 0]
+        x = MLP(self.hidden, self.layer_norm, self.dtype)(jnp.concatenate([obs, action], axis=-1))
+        return dense(1, self.dtype)(x)[..., 0].astype(jnp.float32)
 
 
 class CriticEnsemble(nn.Module):
@@ -245,6 +262,7 @@ class CriticEnsemble(nn.Module):
     hidden: Sequence[int]
     num_critics: int
     layer_norm: bool = True
+    dtype: str = "float32"
 
     @nn.compact
     def __call__(self, obs, action):
@@ -252,7 +270,7 @@ class CriticEnsemble(nn.Module):
             Critic, variable_axes={"params": 0}, split_rngs={"params": True},
             in_axes=None, out_axes=0, axis_size=self.num_critics,
         )
-        return ensemble(self.hidden, self.layer_norm)(obs, action)
+        return ensemble(self.hidden, self.layer_norm, self.dtype)(obs, action)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -570,8 +588,9 @@ def make_train(config: dict, env=None, episode_length=None, log_fn: Callable | N
     buffer = make_buffer(num_envs, alg["buffer_size"], alg["batch_size"], alg["n_steps"])
 
     actor = Actor(tuple(alg["actor_hidden"]), action_dim, alg["layer_norm"], alg["init_scale"],
-                  low, high)
-    critic = CriticEnsemble(tuple(alg["critic_hidden"]), alg["num_critics"], alg["layer_norm"])
+                  low, high, alg["compute_dtype"])
+    critic = CriticEnsemble(tuple(alg["critic_hidden"]), alg["num_critics"], alg["layer_norm"],
+                            alg["compute_dtype"])
 
     def optimiser(lr, lr_end, steps):
         # AdamW with FastTD3's cosine schedule from lr to lr_end (constant when they are equal)

@@ -264,6 +264,7 @@ def test_every_task_composes_with_the_td3_preset_of_its_domain():
     (["alg.learning_starts=-1"], "alg.learning_starts must be a non-negative"),
     (["num_seeds=0"], "num_seeds must be a positive"),
     (["alg.truncation=drop"], "alg.truncation must be"),
+    (["alg.compute_dtype=float16"], "alg.compute_dtype must be"),
     (["alg.tau=0"], "alg.tau must lie in"),
     (["alg.std_min=0.5"], "std_min <= std_max"),
     (["alg.noise_clip=-1"], "alg.noise_clip must be non-negative"),
@@ -424,7 +425,7 @@ def test_dm_control_cartpole_run_directory_is_read_by_compare_as_its_own_algorit
 
 @pytest.mark.parametrize("precision", ["highest", "default"])
 def test_make_train_applies_the_configs_matmul_precision_wherever_it_is_traced(precision):
-    config = compose(PENDULUM + [f"matmul_precision={precision}"])
+    config = compose(PENDULUM + [f"matmul_precision={precision}", "alg.compute_dtype=float32"])
     env = GymnaxPendulum()
     # traced under the opposite global precision: the config's must win either way
     with jax.default_matmul_precision("default" if precision == "highest" else "highest"):
@@ -432,3 +433,28 @@ def test_make_train_applies_the_configs_matmul_precision_wherever_it_is_traced(p
     dots = [line for line in text.splitlines() if "dot_general" in line]
     assert dots and all(f"precision = [{precision.upper()}, {precision.upper()}]" in d
                         for d in dots), dots[:3]
+
+
+def test_bfloat16_networks_compute_in_bf16_and_keep_float32_parameters():
+    """alg.compute_dtype=bfloat16 (the presets', FastTD3's mixed precision): every network matmul
+    takes bf16 operands at the default precision even under a global 'highest' (which the physics
+    keeps), while parameters, critic values and actions stay float32."""
+    config = compose(PENDULUM + ["matmul_precision=highest"])
+    assert config["alg"]["compute_dtype"] == "bfloat16"
+    env = GymnaxPendulum()  # no matmuls of its own: every dot below is a network's
+    with jax.default_matmul_precision("highest"):
+        text = jax.jit(td3.make_train(config, env=env, episode_length=env.episode_length)).lower(0).as_text()
+    dots = [line for line in text.splitlines() if "dot_general" in line]
+    assert dots and all("precision = [DEFAULT, DEFAULT]" in d and "xbf16>, tensor<" in d
+                        for d in dots), dots[:3]
+    critic = td3.CriticEnsemble((32, 16), 2, True, "bfloat16")
+    obs, act = jnp.ones((5, 3)), jnp.ones((5, 1))
+    params = critic.init(jax.random.PRNGKey(0), obs, act)
+    assert {x.dtype for x in jax.tree.leaves(params)} == {jnp.dtype(jnp.float32)}
+    q = critic.apply(params, obs, act)
+    q32 = td3.CriticEnsemble((32, 16), 2, True, "float32").apply(params, obs, act)
+    assert q.dtype == jnp.float32 and q.shape == (2, 5)
+    np.testing.assert_allclose(q, q32, rtol=0.05, atol=0.05)  # the same function, rounded
+    actor = td3.Actor((16,), 1, True, 0.5, -2.0, 2.0, "bfloat16")
+    a = actor.apply(actor.init(jax.random.PRNGKey(1), obs), obs)
+    assert a.dtype == jnp.float32 and bool(jnp.all(jnp.abs(a) <= 2.0))

@@ -26,7 +26,7 @@ env:
 
 seed: 0
 num_seeds: 1                # seeds vmapped in one jit (seed, seed+1, ...)
-matmul_precision: highest   # float32 matmuls; 'default' allows TF32 on NVIDIA GPUs
+matmul_precision: highest   # float32 matmuls in the physics (and the networks with alg.compute_dtype=float32); 'default' allows TF32 on NVIDIA GPUs
 num_evals: 20               # evaluations of the deterministic policy during training (the last is the final one)
 
 wandb:
