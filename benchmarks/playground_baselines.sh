@@ -6,17 +6,18 @@
 #   bash benchmarks/playground_baselines.sh OUT_DIR [extra Hydra overrides for every run]
 #
 # Runs go to OUT_DIR/<algorithm>/<task>/s<seed>/ (the usual run directory), each run's console
-# output to OUT_DIR/logs/<algorithm>_<task>_s<seed>.log, the report to OUT_DIR/report/. PQN and
-# TD3 (VMAP) train all seeds vmapped in one run, OUT_DIR/<algorithm>/<task>/s0-1/ (num_seeds=2:
-# one compile, and the GPU runs both at once); Brax's PPO takes one seed per run. The runs
+# output to OUT_DIR/logs/<algorithm>_<task>_s<seed>.log, the report to OUT_DIR/report/. PQN
+# (VMAP) trains all seeds vmapped in one run, OUT_DIR/pqn_playground/<task>/s0-1/ (num_seeds=2:
+# one compile, both seeds on the GPU at once, so its curves against wall-clock show the time of
+# both seeds together); PPO and TD3 take one seed per run. The runs
 # go one after another (clean wall-clock for the curves against time), task by task with all
 # algorithms and seeds, so a session that stops early still holds complete comparisons; a
 # run whose summary.json exists is skipped, so calling the script again on the same OUT_DIR
 # (or on one holding the finished runs' small files, brought back from another machine) goes on
 # with the rest. An unfinished run starts again from the beginning: each is a fresh process.
 # Environment: TASKS, ALGS, SEEDS ("0 1"), STEPS (49152000: whole evaluation intervals for all
-# three), VMAP ("pqn_playground td3_playground"; "" gives every seed its own run; vmapped seeds
-# must be consecutive), NUM_EVALS (20, PQN's and TD3's evaluations), PPO_EVALS and PPO_RESETS (11 and 5, Brax's
+# three), VMAP ("pqn_playground"; the algorithms whose seeds are vmapped in one run, which needs
+# consecutive SEEDS; "" gives every seed its own run), NUM_EVALS (20, PQN's and TD3's evaluations), PPO_EVALS and PPO_RESETS (11 and 5, Brax's
 # num_evals and num_resets_per_eval), PYTHON (python3), EXTRA_<algorithm> (more
 # overrides for that algorithm's runs only, e.g. EXTRA_ppo_playground="ppo.num_envs=256");
 # REPORT_ONLY=1 only rebuilds the report.
@@ -26,7 +27,7 @@ shift
 TASKS=${TASKS:-"CheetahRun WalkerRun CartpoleSwingup HopperHop FingerSpin"}
 ALGS=${ALGS:-"pqn_playground ppo_playground td3_playground"}
 SEEDS=${SEEDS:-"0 1"}
-VMAP=${VMAP-"pqn_playground td3_playground"}
+VMAP=${VMAP-"pqn_playground"}
 STEPS=${STEPS:-49152000}
 PYTHON=${PYTHON:-python3}
 NUM_EVALS=${NUM_EVALS:-20}; PPO_EVALS=${PPO_EVALS:-11}; PPO_RESETS=${PPO_RESETS:-5}
@@ -42,8 +43,13 @@ budget() {  # the Hydra overrides that set one algorithm's env-step budget
 
 if [ "${REPORT_ONLY:-0}" != 1 ]; then
   read -r -a seeds <<< "$SEEDS"
-  if [ -n "$VMAP" ] && [ "${seeds[*]}" != "$(seq -s ' ' "${seeds[0]}" $((seeds[0] + ${#seeds[@]} - 1)))" ]; then
-    echo "SEEDS ($SEEDS) must be consecutive integers when VMAP is set (a run with seed=s num_seeds=n trains s..s+n-1); set VMAP=\"\" to run each seed on its own."
+  for seed in "${seeds[@]}"; do
+    [[ $seed =~ ^(0|[1-9][0-9]*)$ ]] || { echo "SEEDS must be non-negative integers, got '$seed'."; exit 2; }
+  done
+  [ ${#seeds[@]} -gt 0 ] || { echo "SEEDS is empty: give at least one seed, e.g. SEEDS=\"0 1\"."; exit 2; }
+  vmapped=0; for alg in $ALGS; do [[ " $VMAP " == *" $alg "* ]] && vmapped=1; done
+  if [ $vmapped = 1 ] && [ "${seeds[*]}" != "$(seq -s ' ' "${seeds[0]}" $((seeds[0] + ${#seeds[@]} - 1)))" ]; then
+    echo "SEEDS ($SEEDS) must be consecutive integers for the algorithms in VMAP ($VMAP), whose run with seed=s num_seeds=n trains s..s+n-1; set VMAP=\"\" to run each seed on its own."
     exit 2
   fi
   for task in $TASKS; do

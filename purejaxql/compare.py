@@ -117,6 +117,18 @@ def _scored_rows(runs):
             yield (run["task"], run["algorithm"]), m["eval_return"][rows], m["env_steps"][rows]
 
 
+def repeated_seeds(runs) -> list[str]:
+    """'task / algorithm seed s (k runs)' for every seed that appears in more than one run
+    directory of the same task and algorithm: each counts as a seed of its own in the
+    statistics, which is right only if the runs differ on purpose (give them --labels)."""
+    dirs = defaultdict(set)
+    for run in runs:
+        for seed in np.unique(run["metrics"]["seed"]):
+            dirs[run["task"], run["algorithm"], int(seed)].add(run["dir"])
+    return [f"{task} / {alg} seed {seed} ({len(d)} runs)"
+            for (task, alg, seed), d in sorted(dirs.items()) if len(d) > 1]
+
+
 def final_returns(runs, late: int = 1) -> dict:
     """(task, algorithm) -> array of each seed's mean eval_return over its last `late` metrics
     rows that hold one (late=1: the final evaluation; a seed with fewer rows averages all it has).
@@ -251,14 +263,15 @@ def write_report(runs, out_dir, max_score: dict | None = None, late: int = 1) ->
             continue
         for alg, scores in groups.items():
             by_group[domain, alg] = {t: v for t, v in scores.items() if t in common}
-        iqm_notes.append(f"{domain}: over the {len(common)} task(s) every algorithm has; left out "
-                         f"{', '.join(extra)}.")
+        iqm_notes.append(f"{domain}: over the {len(common)} task(s) every algorithm has a score "
+                         f"on; left out {', '.join(extra)}.")
     for (domain, alg), scores in sorted(by_group.items()):
         m, lo, hi = stratified_bootstrap_iqm(scores)
         n = sum(len(v) for v in scores.values())
         lines.append(f"| {domain} | {alg} | {m:.3f} | [{lo:.3f}, {hi:.3f}] | {len(scores)} | {n} |")
     if iqm_notes:
-        lines += ["", "Tasks not run by every algorithm are left out of the IQM: " + " ".join(iqm_notes)]
+        lines += ["", "Tasks without a score for every algorithm of their domain are left out of "
+                  "the IQM: " + " ".join(iqm_notes)]
     lines += ["", "## Max scores used for normalisation", "", "| task | domain | max score |",
               "|---|---|---|"]
     lines += [f"| {t} | {domains[t]} | {maxes[t]:g} |" for t in sorted(maxes)]
@@ -269,6 +282,10 @@ def write_report(runs, out_dir, max_score: dict | None = None, late: int = 1) ->
     if unequal:
         lines += ["", "Scores taken at env steps more than 5% apart, so not at an equal budget: "
                   f"{'; '.join(unequal)}."]
+    repeated = repeated_seeds(runs)
+    if repeated:
+        lines += ["", "Seeds found in more than one run directory, each counted once per run (right "
+                  f"only for runs that differ on purpose, which then need --label): {'; '.join(repeated)}."]
     if unscored:
         lines += ["", "Seeds without a finite eval return in any row (no evaluation ended an episode), "
                   f"left out of every statistic: {', '.join(unscored)}."]

@@ -199,9 +199,10 @@ def load_playground(env_cfg: dict, domain: str):
 
 def dense(features: int, dtype: str, **kwargs) -> nn.Dense:
     """A Dense layer computing in `dtype` (alg.compute_dtype), its parameters kept in float32.
-    bfloat16 is FastTD3's mixed precision (autocast to bf16): bf16 operands with float32
-    accumulation on the GPU's tensor cores, at the default precision whatever the global one
-    (which stays at the config's matmul_precision for the physics)."""
+    bfloat16 is FastTD3's mixed precision (autocast to bf16): bf16 operands on the GPU's tensor
+    cores, at the default precision whatever the global one (which stays at the config's
+    matmul_precision for the physics). The hidden layers use it; the output layers stay float32
+    (a bf16 Q-value of 33 would be rounded to a multiple of 0.25), which costs next to nothing."""
     if dtype == "float32":
         return nn.Dense(features, **kwargs)
     return nn.Dense(features, dtype=jnp.dtype(dtype), precision=jax.lax.Precision.DEFAULT, **kwargs)
@@ -238,8 +239,8 @@ class Actor(nn.Module):
     @nn.compact
     def __call__(self, obs):
         x = MLP(self.hidden, self.layer_norm, self.dtype)(obs)
-        x = dense(self.action_dim, self.dtype, kernel_init=nn.initializers.normal(self.init_scale),
-                  bias_init=nn.initializers.zeros)(x).astype(jnp.float32)
+        x = nn.Dense(self.action_dim, kernel_init=nn.initializers.normal(self.init_scale),
+                     bias_init=nn.initializers.zeros)(x.astype(jnp.float32))
         return self.low + (jnp.tanh(x) + 1.0) * 0.5 * (self.high - self.low)
 
 
@@ -253,7 +254,7 @@ class Critic(nn.Module):
     @nn.compact
     def __call__(self, obs, action):
         x = MLP(self.hidden, self.layer_norm, self.dtype)(jnp.concatenate([obs, action], axis=-1))
-        return dense(1, self.dtype)(x)[..., 0].astype(jnp.float32)
+        return nn.Dense(1)(x.astype(jnp.float32))[..., 0]
 
 
 class CriticEnsemble(nn.Module):

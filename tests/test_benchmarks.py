@@ -138,8 +138,8 @@ def test_playground_baselines_runs_every_algorithm_skips_finished_runs_and_repor
                                     "ppo.network_factory.value_hidden_layer_sizes=[16]")
     stdout = run("bash", "benchmarks/playground_baselines.sh", str(out), "env.impl=jax",
                  timeout=1800, env=env)
-    # PQN and TD3 train both seeds vmapped in one run, PPO one run per seed
-    runs = {"pqn_playground": ["s0-1"], "ppo_playground": ["s0", "s1"], "td3_playground": ["s0-1"]}
+    # PQN trains both seeds vmapped in one run, PPO and TD3 one run per seed
+    runs = {"pqn_playground": ["s0-1"], "ppo_playground": ["s0", "s1"], "td3_playground": ["s0", "s1"]}
     for alg, names in runs.items():
         assert sorted(p.name for p in (out / alg / "CartpoleBalance").iterdir()) == names, alg
         seeds = set()
@@ -157,7 +157,7 @@ def test_playground_baselines_runs_every_algorithm_skips_finished_runs_and_repor
     assert len(rows) == 3 and all(line.split("|")[5].strip() == "2" for line in rows), report
     # a second call finds every run done and only rebuilds the report
     again = run("bash", "benchmarks/playground_baselines.sh", str(out), timeout=600, env=env)
-    assert again.count("done before, skipped") == 4, again
+    assert again.count("done before, skipped") == 5, again
     # vmapped seeds must be consecutive: refused before any run starts
     bad = subprocess.run(["bash", "benchmarks/playground_baselines.sh", str(tmp_path / "bad")],
                          capture_output=True, text=True, env={**os.environ, **env, "SEEDS": "0 2"})

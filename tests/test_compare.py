@@ -116,9 +116,11 @@ def test_report_and_curves(tree, tmp_path):
     assert "| Breakout-MinAtar | pqn_minatar | 6.00 |" in text
     # dm_control: sac ran CheetahRun only, so both IQMs are over CheetahRun (pqn_playground's
     # WalkerWalk left out, and said so): pqn 0.5 0.7 0.6 (trimming 25% of 3 removes none)
-    assert "| dm_control | pqn_playground | 0.600 | " in text and "| 1 | 3 |" in text
+    lo, hi = compare.stratified_bootstrap_iqm({"CheetahRun": np.array([0.5, 0.7, 0.6])})[1:]
+    assert f"| dm_control | pqn_playground | 0.600 | [{lo:.3f}, {hi:.3f}] | 1 | 3 |" in text
     assert "| dm_control | sac | 0.300 | " in text
-    assert "dm_control: over the 1 task(s) every algorithm has; left out WalkerWalk." in text
+    assert "dm_control: over the 1 task(s) every algorithm has a score on; left out WalkerWalk." in text
+    assert "more than one run directory" not in text
     assert "| minatar | pqn_minatar | 0.600 |" in text  # 4 8 6 / 10 -> IQM of 3 = 0.6
     assert "| CheetahRun | dm_control | 1000 |" in text
     assert "| Breakout-MinAtar | minatar | 10 |" in text
@@ -260,3 +262,15 @@ def test_iqm_only_over_tasks_every_algorithm_has(tmp_path):
                                 tmp_path / "report2").read_text()
     assert "| dm_control | b | 0.400 | " in text and "| dm_control | c | 0.100 | " in text
     assert "the algorithms share no task" in text
+
+
+def test_a_seed_in_two_run_directories_is_named_in_the_report(tree, tmp_path):
+    """The same seed of the same task and algorithm in two run directories (e.g. a run repeated
+    under another name) counts twice in the statistics: the report says so."""
+    make_run(tree / "pqn_playground" / "CheetahRun" / "again", {"name": "CheetahRun"},
+             {1: [20, 200, 700]})
+    runs = compare.load_runs([tree])
+    assert compare.repeated_seeds(runs) == ["CheetahRun / pqn_playground seed 1 (2 runs)"]
+    text = compare.write_report(runs, tmp_path / "report").read_text()
+    assert "Seeds found in more than one run directory" in text
+    assert "CheetahRun / pqn_playground seed 1 (2 runs)." in text

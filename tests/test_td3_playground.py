@@ -3,6 +3,7 @@ NumPy references, the replay buffer as the script uses it, config and error hand
 on gymnax Pendulum, and a real DM Control run read back by purejaxql.compare."""
 
 import json
+import re
 
 import jax
 import jax.numpy as jnp
@@ -436,17 +437,25 @@ def test_make_train_applies_the_configs_matmul_precision_wherever_it_is_traced(p
 
 
 def test_bfloat16_networks_compute_in_bf16_and_keep_float32_parameters():
-    """alg.compute_dtype=bfloat16 (the presets', FastTD3's mixed precision): every network matmul
-    takes bf16 operands at the default precision even under a global 'highest' (which the physics
-    keeps), while parameters, critic values and actions stay float32."""
+    """alg.compute_dtype=bfloat16 (the presets', FastTD3's mixed precision): every hidden-layer
+    matmul takes bf16 operands at the default precision even under a global 'highest' (which the
+    physics and the float32 output layers keep), while parameters, critic values and actions stay
+    float32."""
     config = compose(PENDULUM + ["matmul_precision=highest"])
     assert config["alg"]["compute_dtype"] == "bfloat16"
     env = GymnaxPendulum()  # no matmuls of its own: every dot below is a network's
     with jax.default_matmul_precision("highest"):
         text = jax.jit(td3.make_train(config, env=env, episode_length=env.episode_length)).lower(0).as_text()
     dots = [line for line in text.splitlines() if "dot_general" in line]
-    assert dots and all("precision = [DEFAULT, DEFAULT]" in d and "xbf16>, tensor<" in d
-                        for d in dots), dots[:3]
+    operands = [re.search(r": \((tensor<[^>]*>), (tensor<[^>]*>)\)", d).groups() for d in dots]
+    bf16 = [d for d, ops in zip(dots, operands) if all(o.endswith("xbf16>") for o in ops)]
+    f32 = [d for d, ops in zip(dots, operands) if all(o.endswith("xf32>") for o in ops)]
+    assert bf16 and f32 and len(bf16) + len(f32) == len(dots), dots[:3]  # no mixed operands
+    assert all("precision = [DEFAULT, DEFAULT]" in d for d in bf16), bf16[:3]
+    assert all("precision = [HIGHEST, HIGHEST]" in d for d in f32), f32[:3]
+    # the float32 dots are the output layers (Q: one unit, the actor: one action here) and
+    # their gradients: each has a dimension of size 1
+    assert all(re.search(r"tensor<(\d+x)*1(x\d+)*xf32>", d) for d in f32), f32[:3]
     critic = td3.CriticEnsemble((32, 16), 2, True, "bfloat16")
     obs, act = jnp.ones((5, 3)), jnp.ones((5, 1))
     params = critic.init(jax.random.PRNGKey(0), obs, act)

@@ -22,9 +22,9 @@ critic_hidden: [1024, 512, 256]
 num_critics: 2
 clipped_double_q: true      # min over critics in target and actor loss (false: mean)
 layer_norm: true            # LayerNorm after each hidden Dense (FastTD3's MLPs have none)
-compute_dtype: bfloat16     # the networks' matmuls: bfloat16 operands, float32 accumulation, parameters,
-                            # LayerNorm, losses and optimiser (FastTD3's amp=True, amp_dtype=bf16); float32:
-                            # full float32 at matmul_precision (the physics always uses matmul_precision)
+compute_dtype: bfloat16     # hidden-layer matmuls in bfloat16 (FastTD3's amp=True, amp_dtype=bf16); parameters,
+                            # LayerNorm, output layers, losses and optimiser stay float32; float32: all float32
+                            # at matmul_precision (the physics always uses matmul_precision)
 init_scale: 0.01            # std of the actor's output-layer weights at init
 target_actor: false         # FastTD3 smooths pi(s') of the online actor; true: a Polyak target actor (TD3)
 normalize_obs: true
