@@ -47,20 +47,21 @@ if [ "${REPORT_ONLY:-0}" != 1 ]; then
     [[ $seed =~ ^(0|[1-9][0-9]*)$ ]] || { echo "SEEDS must be non-negative integers, got '$seed'."; exit 2; }
   done
   [ ${#seeds[@]} -gt 0 ] || { echo "SEEDS is empty: give at least one seed, e.g. SEEDS=\"0 1\"."; exit 2; }
-  vmapped=0; for alg in $ALGS; do [[ " $VMAP " == *" $alg "* ]] && vmapped=1; done
-  if [ $vmapped = 1 ] && [ "${seeds[*]}" != "$(seq -s ' ' "${seeds[0]}" $((seeds[0] + ${#seeds[@]} - 1)))" ]; then
+  vmapped() { [[ " $VMAP " == *" $1 "* ]]; }  # are this algorithm's seeds vmapped in one run?
+  any_vmapped=0; for alg in $ALGS; do vmapped "$alg" && any_vmapped=1; done
+  if [ $any_vmapped = 1 ] && [ "${seeds[*]}" != "$(seq -s ' ' "${seeds[0]}" $((seeds[0] + ${#seeds[@]} - 1)))" ]; then
     echo "SEEDS ($SEEDS) must be consecutive integers for the algorithms in VMAP ($VMAP), whose run with seed=s num_seeds=n trains s..s+n-1; set VMAP=\"\" to run each seed on its own."
     exit 2
   fi
   for task in $TASKS; do
     for alg in $ALGS; do
       for seed in "${seeds[@]}"; do
-        if [[ " $VMAP " == *" $alg "* ]]; then  # all seeds in one run, at the first seed's turn
+        if vmapped "$alg"; then  # all seeds in one run, at the first seed's turn
           [ "$seed" = "${seeds[0]}" ] || continue
           n=${#seeds[@]}; name="s$seed"; [ "$n" -gt 1 ] && name="s$seed-${seeds[n-1]}"
           seeds_arg="num_seeds=$n"
         else
-          n=1; name="s$seed"; seeds_arg=""
+          name="s$seed"; seeds_arg=""
         fi
         dir="$out/$alg/$task/$name"
         if [ -f "$dir/summary.json" ]; then echo "== $alg $task $name: done before, skipped"; continue; fi
