@@ -1,0 +1,53 @@
+#!/usr/bin/env bash
+# bash .dr/go7.sh RUNS: three streams side by side on one GPU.
+#  1. the remaining MinAtar baselines (finished runs from MBDONE skipped), then PQN's 5e7 runs on
+#     PQNTASKS (HopperHop FingerSpin; the same command as the earlier 5e7 runs) into the baselines layout
+#  2. TD3 (both seeds vmapped) on TD3TASKS at the comparison's budget
+#  3. PPO on PPOTASKS (PPO=0 skips)
+set -u
+R=$1; mkdir -p "$R"
+PPO=${PPO:-1}; MB=${MB:-1}
+TD3TASKS=${TD3TASKS:-"CheetahRun WalkerRun CartpoleSwingup HopperHop FingerSpin"}
+PPOTASKS=${PPOTASKS:-"CheetahRun WalkerRun CartpoleSwingup HopperHop FingerSpin"}
+PQNFIRST=${PQNFIRST:-HopperHop}; PQNTASKS=${PQNTASKS:-"HopperHop FingerSpin"}
+MBDONE=${MBDONE:-benchmarks/results/2026-12-20_h200/minatar_baselines}
+[ -d "$MBDONE" ] && mkdir -p "$R/minatar_baselines" && cp -r "$MBDONE"/. "$R/minatar_baselines/"
+for t in 2026-12-19_h200/CheetahRun 2026-12-19_h200/CartpoleSwingup 2026-12-20_h200/WalkerRun; do
+  d="$R/baselines/pqn_playground/${t#*/}/s0-1"; mkdir -p "$d"; cp benchmarks/results/$t/{config.yaml,metrics.csv,summary.json} "$d/"
+done
+mkdir -p "$R/baselines/logs"
+(date -u; nvidia-smi -L; nproc; python3 -c "
+import jax, jaxlib, mujoco, mujoco_playground, brax, flax, optax, gymnax, flashbax
+from importlib.metadata import version as v
+print({p: v(p) for p in ['jax','jaxlib','mujoco','mujoco-mjx','playground','brax','flax','optax','gymnax','flashbax','chex']}); print(jax.devices())") > "$R/card.txt" 2>&1
+setsid nohup bash -c "
+date -u
+for t in $PQNFIRST; do
+  d='$R/baselines/pqn_playground/'\$t/s0-1
+  [ -f \$d/summary.json ] && continue
+  echo \"== pqn \$t \$(date -u +%H:%M:%S)\"
+  python3 purejaxql/pqn_playground.py env=\$t env.impl=jax num_seeds=2 num_evals=20 alg.total_timesteps=50000000 hydra.run.dir=\$d > '$R/baselines/logs/pqn_playground_'\$t'_s0-1.log' 2>&1
+done
+[ $MB = 1 ] && bash benchmarks/minatar_baselines.sh '$R/minatar_baselines' > '$R/minatar_baselines.log' 2>&1
+date -u
+for t in $PQNTASKS; do
+  d='$R/baselines/pqn_playground/'\$t/s0-1
+  [ -f \$d/summary.json ] && continue
+  echo \"== pqn \$t \$(date -u +%H:%M:%S)\"
+  python3 purejaxql/pqn_playground.py env=\$t env.impl=jax num_seeds=2 num_evals=20 alg.total_timesteps=50000000 hydra.run.dir=\$d > '$R/baselines/logs/pqn_playground_'\$t'_s0-1.log' 2>&1
+done
+date -u
+" > "$R/s1.txt" 2>&1 < /dev/null &
+setsid nohup bash -c "
+date -u
+VMAP=td3_playground TASKS='$TD3TASKS' ALGS=td3_playground bash benchmarks/playground_baselines.sh '$R/baselines' env.impl=jax > '$R/td3.log' 2>&1
+date -u
+" > "$R/s2.txt" 2>&1 < /dev/null &
+if [ "$PPO" = 1 ]; then
+setsid nohup bash -c "
+date -u
+TASKS='$PPOTASKS' ALGS=ppo_playground bash benchmarks/playground_baselines.sh '$R/baselines' env.impl=jax > '$R/ppo.log' 2>&1
+date -u
+" > "$R/s3.txt" 2>&1 < /dev/null &
+fi
+sleep 1; echo "launched in $R"
