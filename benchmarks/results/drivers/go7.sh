@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # bash .dr/go7.sh RUNS: three streams side by side on one GPU.
-#  1. the remaining MinAtar baselines (finished runs from MBDONE skipped), then PQN's 5e7 runs on
-#     PQNTASKS (HopperHop FingerSpin; the same command as the earlier 5e7 runs) into the baselines layout
+#  1. PQN's 5e7 run on PQNFIRST (HopperHop: issue 2 needs it first), the remaining MinAtar baselines
+#     (finished runs from MBDONE skipped), then PQN's 5e7 runs on the rest of PQNTASKS (FingerSpin)
+#     into the baselines layout
 #  2. TD3 (both seeds vmapped) on TD3TASKS at the comparison's budget
 #  3. PPO on PPOTASKS (PPO=0 skips)
 set -u
@@ -20,22 +21,22 @@ mkdir -p "$R/baselines/logs"
 import jax, jaxlib, mujoco, mujoco_playground, brax, flax, optax, gymnax, flashbax
 from importlib.metadata import version as v
 print({p: v(p) for p in ['jax','jaxlib','mujoco','mujoco-mjx','playground','brax','flax','optax','gymnax','flashbax','chex']}); print(jax.devices())") > "$R/card.txt" 2>&1
+# PQN's 5e7 runs on the given tasks (the command of the earlier 5e7 runs), skipping finished ones
+pqn_runs() {
+  for t in "$@"; do
+    d=$R/baselines/pqn_playground/$t/s0-1
+    [ -f $d/summary.json ] && continue
+    echo "== pqn $t $(date -u +%H:%M:%S)"
+    python3 purejaxql/pqn_playground.py env=$t env.impl=jax num_seeds=2 num_evals=20 alg.total_timesteps=50000000 hydra.run.dir=$d > $R/baselines/logs/pqn_playground_${t}_s0-1.log 2>&1
+  done
+}
+export -f pqn_runs; export R
 setsid nohup bash -c "
 date -u
-for t in $PQNFIRST; do
-  d='$R/baselines/pqn_playground/'\$t/s0-1
-  [ -f \$d/summary.json ] && continue
-  echo \"== pqn \$t \$(date -u +%H:%M:%S)\"
-  python3 purejaxql/pqn_playground.py env=\$t env.impl=jax num_seeds=2 num_evals=20 alg.total_timesteps=50000000 hydra.run.dir=\$d > '$R/baselines/logs/pqn_playground_'\$t'_s0-1.log' 2>&1
-done
+pqn_runs $PQNFIRST
 [ $MB = 1 ] && bash benchmarks/minatar_baselines.sh '$R/minatar_baselines' > '$R/minatar_baselines.log' 2>&1
 date -u
-for t in $PQNTASKS; do
-  d='$R/baselines/pqn_playground/'\$t/s0-1
-  [ -f \$d/summary.json ] && continue
-  echo \"== pqn \$t \$(date -u +%H:%M:%S)\"
-  python3 purejaxql/pqn_playground.py env=\$t env.impl=jax num_seeds=2 num_evals=20 alg.total_timesteps=50000000 hydra.run.dir=\$d > '$R/baselines/logs/pqn_playground_'\$t'_s0-1.log' 2>&1
-done
+pqn_runs $PQNTASKS
 date -u
 " > "$R/s1.txt" 2>&1 < /dev/null &
 setsid nohup bash -c "
