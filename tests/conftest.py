@@ -102,7 +102,8 @@ def compilation_cache(tmp_path_factory):
 # Module fixtures that train or compile a run once for several tests. pytest-xdist (`-n 2`)
 # builds a module fixture on every worker that gets one of its tests, so the tests sharing one
 # are kept on one worker (`--dist loadgroup` in pyproject.toml).
-SHARED_FIXTURES = ("minatar_runs", "playground_runs", "tiny_train", "full_run", "resumed")
+SHARED_FIXTURES = ("minatar_runs", "minatar_more_runs", "playground_runs", "playground_more_runs",
+                   "tiny_train", "full_run", "resumed")
 
 
 @pytest.hookimpl(tryfirst=True)  # before pytest-xdist reads the marks

@@ -1,6 +1,11 @@
 """Data- and seed-parallel training over several devices (parallel.mode), on 4 virtual CPU
 devices: parameters stay identical across devices, and a 4-device run matches a 1-device run of
-the same global batch."""
+the same global batch.
+
+The default suite checks data parallelism of each script against one device. The further checks
+(several minibatches, seeds mode, domain randomisation) are marked `multidevice` and deselected
+by default, because on a slow 2-core machine they add about 10 minutes of compilation:
+`pytest -m multidevice` runs them."""
 
 import json
 import os
@@ -40,27 +45,36 @@ def params(data, name):
                                     key=lambda k: int(k.rsplit("/", 1)[1]))]
 
 
+# One minibatch per epoch: the minibatch is then the whole global batch on any number of devices,
+# so 4-device and 1-device runs see the same data and must agree up to float reassociation.
+MINATAR_DATA4 = ("alg.num_minibatches=1", "parallel.num_devices=4")
+
+
 @pytest.fixture(scope="module")
 def minatar_runs(tmp_path_factory):
-    # One minibatch per epoch: the minibatch is then the whole global batch on any number of
-    # devices, so 4-device and 1-device runs see the same data and must agree up to float
-    # reassociation. Seeds mode: 4 seeds, one per device, against the same 4 seeds on one.
+    runs = {"data4": minatar_config(*MINATAR_DATA4),
+            "data1": minatar_config("alg.num_minibatches=1", "parallel.num_devices=1")}
+    return run_on_devices("pqn_minatar", runs, tmp_path_factory.mktemp("minatar"))
+
+
+@pytest.fixture(scope="module")
+def minatar_more_runs(tmp_path_factory):
+    # Several minibatches on 4 devices (against data4 of minatar_runs, trained again here);
+    # seeds mode: 4 seeds, one per device, against the same 4 seeds on one.
     runs = {
-        "data4": minatar_config("alg.num_minibatches=1", "parallel.num_devices=4"),
-        "data1": minatar_config("alg.num_minibatches=1", "parallel.num_devices=1"),
+        "data4": minatar_config(*MINATAR_DATA4),
         "data4_mb": minatar_config("alg.num_minibatches=2", "parallel.num_devices=4"),
         "seeds4": minatar_config("alg.num_minibatches=2", "parallel.mode=seeds", "num_seeds=4",
                                  "parallel.num_devices=4"),
         "seeds1": minatar_config("alg.num_minibatches=2", "parallel.mode=seeds", "num_seeds=4",
                                  "parallel.num_devices=1"),
     }
-    return run_on_devices("pqn_minatar", runs, tmp_path_factory.mktemp("minatar"))
+    return run_on_devices("pqn_minatar", runs, tmp_path_factory.mktemp("minatar_more"))
 
 
 def test_minatar_data_parallel_keeps_identical_parameters_on_every_device(minatar_runs):
-    for name in ("data4", "data4_mb"):
-        assert int(minatar_runs[f"{name}/num_shards"]) == 4
-        assert int(minatar_runs[f"{name}/replicas_equal"]) == 1
+    assert int(minatar_runs["data4/num_shards"]) == 4
+    assert int(minatar_runs["data4/replicas_equal"]) == 1
 
 
 def test_minatar_data_parallel_matches_one_device(minatar_runs):
@@ -72,21 +86,27 @@ def test_minatar_data_parallel_matches_one_device(minatar_runs):
                                    err_msg=key)
 
 
-def test_minatar_data_parallel_with_several_minibatches_runs_finite(minatar_runs):
+@pytest.mark.multidevice
+def test_minatar_data_parallel_with_several_minibatches_runs_finite(minatar_more_runs):
+    runs = minatar_more_runs
+    assert int(runs["data4_mb/num_shards"]) == 4
+    assert int(runs["data4_mb/replicas_equal"]) == 1
     for key in ("td_loss", "q_mean", "eval_return"):
-        assert np.isfinite(minatar_runs[f"data4_mb/metric/{key}"]).all()
+        assert np.isfinite(runs[f"data4_mb/metric/{key}"]).all()
     # its minibatches are drawn per device, so its parameters differ from data4's
-    assert not np.allclose(params(minatar_runs, "data4_mb")[0], params(minatar_runs, "data4")[0])
+    assert not np.allclose(params(runs, "data4_mb")[0], params(runs, "data4")[0])
 
 
-def test_minatar_seeds_over_devices_match_one_device(minatar_runs):
-    assert int(minatar_runs["seeds4/num_shards"]) == 4
-    assert minatar_runs["seeds4/metric/td_loss"].shape == (2, 4)
-    for a, b in zip(params(minatar_runs, "seeds4"), params(minatar_runs, "seeds1")):
+@pytest.mark.multidevice
+def test_minatar_seeds_over_devices_match_one_device(minatar_more_runs):
+    runs = minatar_more_runs
+    assert int(runs["seeds4/num_shards"]) == 4
+    assert runs["seeds4/metric/td_loss"].shape == (2, 4)
+    for a, b in zip(params(runs, "seeds4"), params(runs, "seeds1")):
         np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6)
     for key in ("td_loss", "eval_return"):
-        np.testing.assert_allclose(minatar_runs[f"seeds4/metric/{key}"],
-                                   minatar_runs[f"seeds1/metric/{key}"], rtol=1e-5, atol=1e-6)
+        np.testing.assert_allclose(runs[f"seeds4/metric/{key}"], runs[f"seeds1/metric/{key}"],
+                                   rtol=1e-5, atol=1e-6)
 
 
 def test_minatar_parallel_sizes_are_checked_before_compiling():
@@ -115,9 +135,14 @@ def playground_config(*overrides):
 
 @pytest.fixture(scope="module")
 def playground_runs(tmp_path_factory):
+    runs = {"data4": playground_config("alg.num_minibatches=1", "parallel.num_devices=4"),
+            "data1": playground_config("alg.num_minibatches=1", "parallel.num_devices=1")}
+    return run_on_devices("pqn_playground", runs, tmp_path_factory.mktemp("playground"))
+
+
+@pytest.fixture(scope="module")
+def playground_more_runs(tmp_path_factory):
     runs = {
-        "data4": playground_config("alg.num_minibatches=1", "parallel.num_devices=4"),
-        "data1": playground_config("alg.num_minibatches=1", "parallel.num_devices=1"),
         "data4_mb": playground_config("alg.num_minibatches=4", "parallel.num_devices=4",
                                       "alg.bootstrap=executed"),
         "seeds4": playground_config("alg.num_minibatches=4", "parallel.mode=seeds",
@@ -125,13 +150,12 @@ def playground_runs(tmp_path_factory):
         "seeds1": playground_config("alg.num_minibatches=4", "parallel.mode=seeds",
                                     "num_seeds=4", "parallel.num_devices=1"),
     }
-    return run_on_devices("pqn_playground", runs, tmp_path_factory.mktemp("playground"))
+    return run_on_devices("pqn_playground", runs, tmp_path_factory.mktemp("playground_more"))
 
 
 def test_playground_data_parallel_keeps_identical_parameters_on_every_device(playground_runs):
-    for name in ("data4", "data4_mb"):
-        assert int(playground_runs[f"{name}/num_shards"]) == 4
-        assert int(playground_runs[f"{name}/replicas_equal"]) == 1
+    assert int(playground_runs["data4/num_shards"]) == 4
+    assert int(playground_runs["data4/replicas_equal"]) == 1
 
 
 def test_playground_data_parallel_matches_one_device(playground_runs):
@@ -146,19 +170,26 @@ def test_playground_data_parallel_matches_one_device(playground_runs):
                                    err_msg=key)
 
 
-def test_playground_data_parallel_with_several_minibatches_runs_finite(playground_runs):
+@pytest.mark.multidevice
+def test_playground_data_parallel_with_several_minibatches_runs_finite(playground_more_runs):
+    runs = playground_more_runs
+    assert int(runs["data4_mb/num_shards"]) == 4
+    assert int(runs["data4_mb/replicas_equal"]) == 1
     for key in ("critic_loss", "actor_loss", "eval_return"):
-        assert np.isfinite(playground_runs[f"data4_mb/metric/{key}"]).all()
+        assert np.isfinite(runs[f"data4_mb/metric/{key}"]).all()
 
 
-def test_playground_seeds_over_devices_match_one_device(playground_runs):
-    assert int(playground_runs["seeds4/num_shards"]) == 4
-    for a, b in zip(params(playground_runs, "seeds4"), params(playground_runs, "seeds1")):
+@pytest.mark.multidevice
+def test_playground_seeds_over_devices_match_one_device(playground_more_runs):
+    runs = playground_more_runs
+    assert int(runs["seeds4/num_shards"]) == 4
+    for a, b in zip(params(runs, "seeds4"), params(runs, "seeds1")):
         np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-5)
-    np.testing.assert_allclose(playground_runs["seeds4/metric/eval_return"],
-                               playground_runs["seeds1/metric/eval_return"], rtol=1e-5, atol=1e-3)
+    np.testing.assert_allclose(runs["seeds4/metric/eval_return"],
+                               runs["seeds1/metric/eval_return"], rtol=1e-5, atol=1e-3)
 
 
+@pytest.mark.multidevice
 def test_playground_data_parallel_domain_randomisation_matches_one_device(tmp_path):
     """A randomised task (CartpoleBalance with a toy pole-mass randomiser) on 4 devices: the
     devices together hold the same per-env models as on one, and one update of training on
