@@ -1,0 +1,3 @@
+- env=Freeway-MinAtar
+- num_seeds=2
+- alg.total_timesteps=10000000

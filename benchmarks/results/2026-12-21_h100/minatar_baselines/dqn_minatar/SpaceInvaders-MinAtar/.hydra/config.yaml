@@ -1,0 +1,34 @@
+env: SpaceInvaders-MinAtar
+seed: 0
+num_seeds: 2
+matmul_precision: default
+num_evals: 20
+wandb:
+  mode: disabled
+  project: purejaxql
+  entity: null
+alg:
+  total_timesteps: 10000000
+  num_envs: 128
+  num_steps: 4
+  num_grad_steps: 8
+  batch_size: 128
+  buffer_size: 100000
+  learning_starts: 5000
+  double: true
+  target_update_interval: 1000
+  tau: 1.0
+  loss: huber
+  conv_filters: 16
+  conv_kernel: 3
+  hidden: 128
+  layer_norm: false
+  lr: 0.00025
+  lr_end: 0.00025
+  max_grad_norm: 10.0
+  gamma: 0.99
+  eps_start: 1.0
+  eps_end: 0.05
+  eps_decay_fraction: 0.1
+  truncation: bootstrap
+  num_eval_envs: 128

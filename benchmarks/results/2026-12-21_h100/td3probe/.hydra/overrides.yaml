@@ -1,0 +1,5 @@
+- env=CheetahRun
+- env.impl=jax
+- num_seeds=2
+- alg.total_timesteps=10000000
+- num_evals=10
