@@ -7,7 +7,7 @@
 #  3. PPO on PPOTASKS (PPO=0 skips)
 set -u
 R=$1; mkdir -p "$R"
-PPO=${PPO:-1}; MB=${MB:-1}
+PPO=${PPO:-1}; MB=${MB:-0}  # MB=1 reruns missing MinAtar baselines (all twelve done since 2026-12-21)
 TD3TASKS=${TD3TASKS:-"CheetahRun WalkerRun CartpoleSwingup HopperHop FingerSpin"}
 PPOTASKS=${PPOTASKS:-"CheetahRun WalkerRun CartpoleSwingup HopperHop FingerSpin"}
 PQNFIRST=${PQNFIRST:-HopperHop}; PQNTASKS=${PQNTASKS:-"HopperHop FingerSpin"}
