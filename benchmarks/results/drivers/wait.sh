@@ -14,6 +14,6 @@ while [ $SECONDS -lt $end ]; do
   # script's name (and maybe the patterns): leave it out
   pgrep -af "python3 (purejaxql|benchmarks)/|minatar_baselines.sh|playground_baselines.sh" | grep -v "wait\.sh" | grep -q . || { echo "all runs finished"; break; }
 done
-for f in "$R"/*.log "$R"/minatar_baselines/logs/*.log "$R"/abl/*.log "$R"/baselines/logs/*.log; do echo "$(basename "$f"): $(grep -a 'env steps\|Final\|Error\|error\|Traceback\|Warning' "$f" | tail -n 1 | cut -c1-300)"; done
+for f in "$R"/*.log "$R"/minatar_baselines/logs/*.log "$R"/abl/*.log "$R"/warp5e7/*.log "$R"/baselines/logs/*.log; do echo "$(basename "$f"): $(grep -a 'env steps\|Final\|Error\|error\|Traceback\|Warning' "$f" | tail -n 1 | cut -c1-300)"; done
 nvidia-smi --query-gpu=name,utilization.gpu,memory.used --format=csv 2>/dev/null
 snap; ls -la "$O"
