@@ -301,7 +301,8 @@ def validate_ppo(ppo: dict, device_count: int = 1) -> None:
 
 
 def make_train(config: dict, env=None, randomizer=None) -> tuple[Callable, dict]:
-    """Return (`train(seed, progress_fn) -> (make_policy, params, metrics)`, resolved ppo dict).
+    """Return (`train(seed, progress_fn, params_fn) -> (make_policy, params, metrics)`, resolved
+    ppo dict); Brax calls `params_fn(env_steps, make_policy, params)` before each evaluation.
 
     `train` is Brax's ppo.train with every hyperparameter bound. `env` replaces the Playground
     task (tests, custom tasks): a Playground/Brax-style env with reset(rng), step(state, action),
@@ -330,8 +331,8 @@ def make_train(config: dict, env=None, randomizer=None) -> tuple[Callable, dict]
         randomization_fn=randomizer,
     )
 
-    def run_seed(seed: int, progress_fn: Callable):
-        return train(seed=int(seed), progress_fn=progress_fn)
+    def run_seed(seed: int, progress_fn: Callable, params_fn: Callable = lambda *args: None):
+        return train(seed=int(seed), progress_fn=progress_fn, policy_params_fn=params_fn)
 
     return run_seed, ppo
 
@@ -342,7 +343,8 @@ def make_train(config: dict, env=None, randomizer=None) -> tuple[Callable, dict]
 
 METRIC_FIELDS = ["seed", "update", "env_steps", "wall_time", "eval_return", "eval_return_std",
                  "eval_episode_length", "total_loss", "policy_loss", "v_loss", "entropy_loss",
-                 "kl_mean", "lr", "train_sps"]
+                 "kl_mean", "lr", "train_sps", "obs_mean_absmax", "obs_std_max",
+                 "value_param_norm"]
 BRAX_KEYS = {"eval_return": "eval/episode_reward", "eval_return_std": "eval/episode_reward_std",
              "eval_episode_length": "eval/avg_episode_length",
              "total_loss": "training/total_loss", "policy_loss": "training/policy_loss",
@@ -350,6 +352,18 @@ BRAX_KEYS = {"eval_return": "eval/episode_reward", "eval_return_std": "eval/epis
              "kl_mean": "training/kl_mean", "lr": "training/learning_rate",
              "train_sps": "training/sps"}
 FINITE_CHECKS = [("eval_return", "eval return"), ("total_loss", "PPO loss")]
+DIAGNOSTICS = METRIC_FIELDS[-3:]
+
+
+def param_diagnostics(params) -> dict:
+    """From Brax's (observation normaliser, policy, value) parameters: the largest |running mean|
+    and running std of any observation entry, and the value network's global L2 norm. A physics
+    blow-up shows in the first two; a diverging value network only in the third."""
+    normalizer, _, value = params
+    leaves = lambda tree: [np.asarray(x, np.float64) for x in jax.tree_util.tree_leaves(tree)]
+    return dict(obs_mean_absmax=max(float(np.abs(x).max()) for x in leaves(normalizer.mean)),
+                obs_std_max=max(float(x.max()) for x in leaves(normalizer.std)),
+                value_param_norm=float(np.sqrt(sum((x ** 2).sum() for x in leaves(value)))))
 
 
 def count(n: float) -> str:
@@ -392,12 +406,15 @@ class CompileClock:
 
 class RunLogger:
     """Brax progress_fn: writes one metrics row per evaluation point, prints a progress line,
-    logs to wandb if enabled, and stops the run on NaN/Inf after saving what was logged."""
+    logs to wandb if enabled, and stops the run on NaN/Inf after saving what was logged.
+    `params_fn`, Brax's policy_params_fn, adds param_diagnostics to the row of the evaluation
+    that follows it (Brax calls it after the evaluation before training, so that row has none)."""
 
     def __init__(self, config, schedule, run_dir: Path | None, wandb_run=None, print_fn=print):
         self.config, self.schedule, self.wandb, self.print = config, schedule, wandb_run, print_fn
         self.path = None if run_dir is None else Path(run_dir) / "metrics.csv"
         self.rows, self.seed, self.index, self.t0 = [], None, 0, None
+        self.diagnostics = None  # (env steps, param_diagnostics) from the last params_fn call
         self.clock = CompileClock()
         if self.path is not None:
             with open(self.path, "w", newline="") as f:
@@ -405,6 +422,10 @@ class RunLogger:
 
     def start(self, seed: int, index: int):
         self.seed, self.index, self.t0 = int(seed), index, time.time()
+        self.diagnostics = None
+
+    def params_fn(self, env_steps, make_policy, params):
+        self.diagnostics = (int(env_steps), param_diagnostics(params))
 
     def times(self) -> tuple[float, float]:
         """(training seconds, compile seconds) of the current seed so far."""
@@ -419,6 +440,8 @@ class RunLogger:
                    env_steps=env_steps, wall_time=elapsed)
         for field, key in BRAX_KEYS.items():
             row[field] = float(np.asarray(metrics[key])) if key in metrics else float("nan")
+        steps, values = self.diagnostics or (None, {})
+        row.update({k: values[k] if steps == env_steps else float("nan") for k in DIAGNOSTICS})
         self.rows.append(row)
         if self.path is not None:
             with open(self.path, "a", newline="") as f:
@@ -551,7 +574,7 @@ def run(config: dict, run_dir: Path, env=None, randomizer=None) -> dict:
         for i, seed in enumerate(seeds):
             logger.start(seed, i)
             try:
-                _, params, _ = train(seed, logger)
+                _, params, _ = train(seed, logger, logger.params_fn)
             except FloatingPointError as e:
                 raise SystemExit(str(e)) from None
             t, c = logger.times()

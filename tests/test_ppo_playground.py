@@ -315,6 +315,18 @@ def test_two_seeds_write_the_run_directory_that_compare_groups_as_ppo(tmp_path):
     assert any(k.startswith("policy/") for k in tensors)
     assert any(k.startswith("value/") for k in tensors)
     assert tensors["obs_norm/mean"].shape == (3,)
+    # the diagnostics: none before training; at the last evaluation those of the saved parameters
+    seed6 = [r for r in rows if int(r["seed"]) == 6]
+    assert all(np.isnan(float(seed6[0][k])) for k in ppo.DIAGNOSTICS)
+    assert all(np.isfinite(float(r[k])) for r in seed6[1:] for k in ppo.DIAGNOSTICS)
+    final = {k: float(seed6[-1][k]) for k in ppo.DIAGNOSTICS}
+    value = [v.astype(np.float64) for k, v in tensors.items() if k.startswith("value/")]
+    np.testing.assert_allclose(final["obs_mean_absmax"], np.abs(tensors["obs_norm/mean"]).max(),
+                               rtol=1e-6)
+    np.testing.assert_allclose(final["obs_std_max"], tensors["obs_norm/std"].max(), rtol=1e-6)
+    np.testing.assert_allclose(final["value_param_norm"], np.sqrt(sum((v ** 2).sum() for v in value)),
+                               rtol=1e-6)
+    assert final["obs_std_max"] != 1.0  # the normaliser saw data (it starts at std 1)
 
     # a PQN run of the same task next to it: compare reports two algorithms
     pqn_dir = tmp_path / "runs" / "pqn_playground" / "Pendulum" / "y_s0"
@@ -333,6 +345,23 @@ def test_two_seeds_write_the_run_directory_that_compare_groups_as_ppo(tmp_path):
     assert compare.load_runs([moved])[0]["algorithm"] == "ppo_playground"
     compare.write_report(runs, tmp_path / "report")
     assert "| Pendulum | ppo_playground |" in (tmp_path / "report" / "report.md").read_text()
+
+
+def test_param_diagnostics_against_numpy_on_dict_observations():
+    """Random dict observations through Brax's running statistics, random value parameters."""
+    from brax.training.acme import running_statistics
+
+    rng = np.random.default_rng()
+    obs = {"state": rng.normal(3.0, 2.0, (64, 5)), "privileged_state": rng.normal(-7.0, 0.5, (64, 2))}
+    state = running_statistics.init_state(jax.tree_util.tree_map(lambda x: x[0], obs))
+    state = running_statistics.update(state, jax.tree_util.tree_map(jnp.asarray, obs))
+    value = {"hidden_0": {"kernel": rng.normal(size=(7, 4)), "bias": rng.normal(size=4)}}
+    got = ppo.param_diagnostics((state, None, value))
+    flat = np.concatenate([obs["state"], obs["privileged_state"]], axis=1)
+    np.testing.assert_allclose(got["obs_mean_absmax"], np.abs(flat.mean(0)).max(), rtol=1e-5)
+    np.testing.assert_allclose(got["obs_std_max"], flat.std(0).max(), rtol=1e-4)
+    norm = np.sqrt(sum((v ** 2).sum() for v in value["hidden_0"].values()))
+    np.testing.assert_allclose(got["value_param_norm"], norm, rtol=1e-6)
 
 
 def test_nan_stops_the_run_with_one_sentence(tmp_path):

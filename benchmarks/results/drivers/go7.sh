@@ -4,10 +4,11 @@
 #     (finished runs from MBDONE skipped), then PQN's 5e7 runs on the rest of PQNTASKS (FingerSpin)
 #     into the baselines layout
 #  2. TD3 (both seeds vmapped) on TD3TASKS at the comparison's budget
-#  3. PPO on PPOTASKS (PPO=0 skips)
+#  3. PPO on PPOTASKS (PPO=0 skips), then a rerun of PPO's CheetahRun seed 1, which collapsed on
+#     2026-12-21, into RUNS/ppo_diag/ with metrics.csv's parameter diagnostics (PPO_DIAG=0 skips)
 set -u
 R=$1; mkdir -p "$R"
-PPO=${PPO:-1}; MB=${MB:-0}  # MB=1 reruns missing MinAtar baselines (all twelve done since 2026-12-21)
+PPO=${PPO:-1}; PPO_DIAG=${PPO_DIAG:-1}; MB=${MB:-0}  # MB=1 reruns missing MinAtar baselines (all twelve done since 2026-12-21)
 TD3TASKS=${TD3TASKS:-"CheetahRun WalkerRun CartpoleSwingup HopperHop FingerSpin"}
 PPOTASKS=${PPOTASKS:-"CheetahRun WalkerRun CartpoleSwingup HopperHop FingerSpin"}
 PQNFIRST=${PQNFIRST:-HopperHop}; PQNTASKS=${PQNTASKS:-"HopperHop FingerSpin"}
@@ -51,6 +52,9 @@ if [ "$PPO" = 1 ]; then
 setsid nohup bash -c "
 date -u
 TASKS='$PPOTASKS' ALGS=ppo_playground bash benchmarks/playground_baselines.sh '$R/baselines' env.impl=jax > '$R/ppo.log' 2>&1
+date -u
+d='$R/ppo_diag/CheetahRun/s1'
+[ '$PPO_DIAG' = 1 ] && [ ! -f \$d/summary.json ] && python3 purejaxql/ppo_playground.py env=CheetahRun seed=1 ppo.num_timesteps=49152000 ppo.num_evals=11 ppo.num_resets_per_eval=5 env.impl=jax hydra.run.dir=\$d > '$R/ppo_diag.log' 2>&1
 date -u
 " > "$R/s3.txt" 2>&1 < /dev/null &
 fi
