@@ -348,11 +348,13 @@ def test_two_seeds_write_the_run_directory_that_compare_groups_as_ppo(tmp_path):
 
 
 def test_param_diagnostics_against_numpy_on_dict_observations():
-    """Random dict observations through Brax's running statistics, random value parameters."""
+    """Random dict observations through Brax's running statistics, random value parameters. The
+    largest |mean| is in one entry of the dict and the largest std in the other, so a version
+    that read only the first or only the last leaf would fail."""
     from brax.training.acme import running_statistics
 
     rng = np.random.default_rng()
-    obs = {"state": rng.normal(3.0, 2.0, (64, 5)), "privileged_state": rng.normal(-7.0, 0.5, (64, 2))}
+    obs = {"state": rng.normal(-7.0, 0.5, (64, 5)), "privileged_state": rng.normal(3.0, 2.0, (64, 2))}
     state = running_statistics.init_state(jax.tree_util.tree_map(lambda x: x[0], obs))
     state = running_statistics.update(state, jax.tree_util.tree_map(jnp.asarray, obs))
     value = {"hidden_0": {"kernel": rng.normal(size=(7, 4)), "bias": rng.normal(size=4)}}
