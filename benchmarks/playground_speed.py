@@ -1,8 +1,12 @@
 """Speed of MuJoCo Playground tasks under pqn_playground.py, on whatever device JAX sees.
 
 Prints two tables (and writes them as JSON with --out):
-  1. raw env stepping: steps/s of `lax.scan` over vmapped env.step with random actions,
-     for each task x physics backend (impl jax / warp), at the preset's num_envs;
+  1. raw env stepping: steps/s of `lax.scan` over vmapped env.step, for each task x physics
+     backend (impl jax / warp), at the preset's num_envs, the env built as pqn_playground.py
+     builds it (`load_playground`: Playground's config, and for warp its solver-overflow
+     printing off). Actions (--actions): `uniform` on [-1, 1] (the tables in the README up
+     to 2026-12-21), or `noise`, clip(N(0, 1), -1, 1), the DM Control preset's exploration noise at
+     its start (sigma_start 1) around a zero action: a third of them at the bounds;
   2. end-to-end training: env steps/s of pqn_playground's jitted train for a few updates with
      the DM Control preset (rollout + targets + 4x32 minibatch updates + one evaluation).
 Compilation is excluded from both (timed separately).
@@ -24,16 +28,23 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from purejaxql import pqn_playground as pqn  # noqa: E402
 
 
-def raw_stepping(task, impl, num_envs, steps):
-    from mujoco_playground import registry
+def random_actions(kind, key, shape):
+    if kind == "uniform":
+        return jax.random.uniform(key, shape, minval=-1, maxval=1)
+    if kind == "noise":
+        return jnp.clip(jax.random.normal(key, shape), -1, 1)
+    raise ValueError(f"--actions must be 'uniform' or 'noise', got {kind!r}")
 
-    cfg = registry.get_default_config(task)
-    cfg.impl = impl
-    env = registry.load(task, config=cfg)
+
+def raw_stepping(task, impl, num_envs, steps, actions="uniform"):
+    if impl == "warp":
+        import warp  # noqa: F401  (an error row, not load_playground's silent fallback to jax)
+    env_cfg = dict(name=task, impl=impl, overrides={}, randomize=False, menagerie_path=None)
+    env = pqn.load_playground(env_cfg, pqn.playground_domains()[task])[0]
 
     def rollout(state, rng):
         def step(s, k):
-            a = jax.random.uniform(k, (num_envs, env.action_size), minval=-1, maxval=1)
+            a = random_actions(actions, k, (num_envs, env.action_size))
             return jax.vmap(env.step)(s, a), None
 
         return jax.lax.scan(step, state, jax.random.split(rng, steps))[0]
@@ -46,7 +57,8 @@ def raw_stepping(task, impl, num_envs, steps):
     t = time.time()
     jax.block_until_ready(fn(state, jax.random.PRNGKey(2)))
     dt = time.time() - t
-    return dict(task=task, impl=impl, num_envs=num_envs, steps_per_s=num_envs * steps / dt,
+    return dict(task=task, impl=impl, actions=actions, num_envs=num_envs,
+                steps_per_s=num_envs * steps / dt,
                 ms_per_step=1e3 * dt / steps, compile_s=compile_s)
 
 
@@ -89,6 +101,8 @@ def main():
     p.add_argument("--impls", nargs="+", default=["jax", "warp"])
     p.add_argument("--num-envs", type=int, default=1024)
     p.add_argument("--steps", type=int, default=200)
+    p.add_argument("--actions", nargs="+", default=["uniform"], choices=["uniform", "noise"],
+                   help="raw stepping's action distributions (each one a row per task and impl)")
     p.add_argument("--e2e-impl", nargs="*", default=["auto"], help="impls, or 'auto'")
     p.add_argument("--e2e-updates", type=int, default=20)
     p.add_argument("--e2e-seeds", type=int, default=1)
@@ -101,14 +115,17 @@ def main():
     raw, e2e = [], []
     for task in args.tasks:
         for impl in args.impls:
-            try:
-                raw.append(raw_stepping(task, impl, args.num_envs, args.steps))
-            except Exception as e:  # report and go on: one failing backend must not hide the rest
-                raw.append(dict(task=task, impl=impl, num_envs=args.num_envs, steps_per_s=float("nan"),
-                                ms_per_step=float("nan"), compile_s=float("nan"), error=repr(e)[:300]))
-            print(raw[-1], flush=True)
+            for actions in args.actions:
+                try:
+                    raw.append(raw_stepping(task, impl, args.num_envs, args.steps, actions))
+                except Exception as e:  # report and go on: one failing backend must not hide the rest
+                    raw.append(dict(task=task, impl=impl, actions=actions, num_envs=args.num_envs,
+                                    steps_per_s=float("nan"), ms_per_step=float("nan"),
+                                    compile_s=float("nan"), error=repr(e)[:300]))
+                print(raw[-1], flush=True)
     if args.e2e_impl == ["auto"]:  # the backend that stepped the first task faster
-        first = [r for r in raw if r["task"] == args.tasks[0] and r["steps_per_s"] == r["steps_per_s"]]
+        first = [r for r in raw if r["task"] == args.tasks[0] and r["actions"] == args.actions[0]
+                 and r["steps_per_s"] == r["steps_per_s"]]
         args.e2e_impl = [max(first, key=lambda r: r["steps_per_s"])["impl"]]
         print(f"end-to-end runs use impl={args.e2e_impl[0]}", flush=True)
     for task in args.tasks if args.e2e_updates > 0 else []:
@@ -117,7 +134,7 @@ def main():
                                   args.e2e_overrides))
             print(e2e[-1], flush=True)
     print(f"\nRaw env stepping, {args.num_envs} envs, random actions ({device})")
-    print(table(raw, ["task", "impl", "steps_per_s", "ms_per_step", "compile_s"]))
+    print(table(raw, ["task", "impl", "actions", "steps_per_s", "ms_per_step", "compile_s"]))
     if e2e:
         print(f"\nEnd-to-end PQN training, DM Control preset ({device})")
         print(table(e2e, ["task", "impl", "num_seeds", "updates", "steps_per_s", "compile_s"]))

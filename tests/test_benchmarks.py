@@ -78,13 +78,15 @@ def test_ablate_targets_on_pendulum(tmp_path):
 def test_playground_speed_raw_and_end_to_end(tmp_path):
     out = tmp_path / "bench.json"
     run(sys.executable, "benchmarks/playground_speed.py", "--tasks", "CartpoleBalance",
-        "--impls", "jax", "--num-envs", "4", "--steps", "3", "--e2e-updates", "1",
+        "--impls", "jax", "--actions", "uniform", "noise", "--num-envs", "4", "--steps", "3",
+        "--e2e-updates", "1",
         "--e2e-overrides", "alg.num_envs=8", "alg.num_steps=2", "alg.num_minibatches=1",
         "alg.num_eval_envs=4", "alg.actor_hidden=[16]", "alg.critic_hidden=[16]",
         "--out", str(out))
     result = json.loads(out.read_text())
-    (raw,) = result["raw"]
-    assert "error" not in raw and raw["steps_per_s"] > 0
+    assert [r["actions"] for r in result["raw"]] == ["uniform", "noise"]
+    for raw in result["raw"]:
+        assert "error" not in raw and raw["steps_per_s"] > 0
     (e2e,) = result["e2e"]
     assert e2e["steps_per_s"] > 0 and result["e2e_impl"] == ["jax"]
 
@@ -162,3 +164,21 @@ def test_playground_baselines_runs_every_algorithm_skips_finished_runs_and_repor
     bad = subprocess.run(["bash", "benchmarks/playground_baselines.sh", str(tmp_path / "bad")],
                          capture_output=True, text=True, env={**os.environ, **env, "SEEDS": "0 2"})
     assert bad.returncode == 2 and "must be consecutive" in bad.stdout, bad
+
+
+def test_playground_speed_action_distributions():
+    import importlib.util
+
+    import jax
+
+    spec = importlib.util.spec_from_file_location("playground_speed", ROOT / "benchmarks/playground_speed.py")
+    speed = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(speed)
+    key = jax.random.PRNGKey(np.random.randint(2**31))
+    uniform = np.asarray(speed.random_actions("uniform", key, (200_000,)))
+    noise = np.asarray(speed.random_actions("noise", key, (200_000,)))
+    assert uniform.min() >= -1 and uniform.max() <= 1 and abs(uniform.var() - 1 / 3) < 0.01
+    assert noise.min() == -1 and noise.max() == 1
+    assert abs(np.mean(np.abs(noise) == 1) - 0.3173) < 0.01  # P(|N(0, 1)| >= 1)
+    with pytest.raises(ValueError, match="uniform"):
+        speed.random_actions("bang", key, (2,))
