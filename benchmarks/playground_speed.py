@@ -38,7 +38,7 @@ def random_actions(kind, key, shape):
 
 def raw_stepping(task, impl, num_envs, steps, actions="uniform"):
     if impl == "warp":
-        import warp  # noqa: F401  (an error row, not load_playground's silent fallback to jax)
+        import warp  # noqa: F401  (missing: an error row, not load_playground's fallback to jax)
     env_cfg = dict(name=task, impl=impl, overrides={}, randomize=False, menagerie_path=None)
     env = pqn.load_playground(env_cfg, pqn.playground_domains()[task])[0]
 
