@@ -3,9 +3,9 @@
 #  1. PQN's 5e7 run on PQNFIRST (HopperHop: issue 2 needs it first), the remaining MinAtar baselines
 #     (finished runs from MBDONE skipped), then PQN's 5e7 runs on the rest of PQNTASKS (FingerSpin)
 #     into the baselines layout
-#  2. TD3 on TD3TASKS at the comparison's budget (TD3=0 skips), one run per seed (TD3VMAP=td3_playground vmaps
-#     both seeds in one run: about 12 min alone on an H100; a run cut by the session's end starts
-#     again in the next, so shorter runs lose less)
+#  2. TD3 on TD3TASKS at the comparison's budget (TD3=0 skips), one run per seed
+#     (TD3VMAP=td3_playground vmaps both seeds in one run: about 12 min alone on an H100; a run
+#     cut by the session's end starts again in the next, so shorter runs lose less)
 #  3. PPO on PPOTASKS (PPO=0 skips), then a rerun of PPO's CheetahRun seed 1, which collapsed on
 #     2026-12-21, into RUNS/ppo_diag/ with metrics.csv's parameter diagnostics (PPO_DIAG=0 skips)
 set -u
@@ -45,11 +45,13 @@ date -u
 pqn_runs $PQNTASKS
 date -u
 " > "$R/s1.txt" 2>&1 < /dev/null &
-[ "$TD3" = 1 ] && setsid nohup bash -c "
+if [ "$TD3" = 1 ]; then
+setsid nohup bash -c "
 date -u
 VMAP='$TD3VMAP' TASKS='$TD3TASKS' ALGS=td3_playground bash benchmarks/playground_baselines.sh '$R/baselines' env.impl=jax > '$R/td3.log' 2>&1
 date -u
 " > "$R/s2.txt" 2>&1 < /dev/null &
+fi
 if [ "$PPO" = 1 ]; then
 setsid nohup bash -c "
 date -u
