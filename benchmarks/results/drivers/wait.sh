@@ -12,7 +12,7 @@ while [ $SECONDS -lt $end ]; do
   # unanchored, so the launchers' wrapper shells count too (a chain such as warp.sh's speed table
   # then go11.sh has a moment with no python3 running); the device call's own shell holds this
   # script's name (and maybe the patterns): leave it out
-  pgrep -af "python3 (purejaxql|benchmarks)/|minatar_baselines.sh|playground_baselines.sh" | grep -v "wait\.sh" | grep -q . || { echo "all runs finished"; break; }
+  pgrep -af "python3 (purejaxql|benchmarks)/|minatar_baselines.sh|playground_baselines.sh|go13.sh .*--queue" | grep -v "wait\.sh" | grep -q . || { echo "all runs finished"; break; }
 done
 for f in "$R"/*.log "$R"/minatar_baselines/logs/*.log "$R"/abl/*.log "$R"/warp5e7/*.log "$R"/baselines/logs/*.log; do echo "$(basename "$f"): $(grep -a 'env steps\|Final\|Error\|error\|Traceback\|Warning' "$f" | tail -n 1 | cut -c1-300)"; done
 nvidia-smi --query-gpu=name,utilization.gpu,memory.used --format=csv 2>/dev/null

@@ -1,0 +1,67 @@
+#!/usr/bin/env bash
+# bash .dr/go13.sh RUNS: the comparison's remaining runs one after another in the background, in
+# QUEUE's order, so the GPU runs one job at a time and the session's end cuts at most one run (in
+# the 42nd session three streams side by side left two runs cut at 50%; with the other two killed,
+# PQN's FingerSpin run finished its last half in under four minutes). Finished runs (copied in from
+# BDONE, as go7.sh does) are skipped, and so is a run whose estimated time no longer fits before
+# the deadline, BUDGET_S seconds from launch (give the device time left minus about 90 s: the start
+# of the machine, the calls' gaps and the last wait.sh's tar); a shorter one later in the queue may
+# still fit. Estimates (EST, seconds alone on an H100, compile included) grow by the largest
+# measured/estimated ratio of the algorithm's finished runs so far (plus 10%; it can shrink
+# them too); every run's time goes to
+# RUNS/times.txt. The command of each run is playground_baselines.sh's (one seed per run).
+# Follow it with `bash .dr/wait.sh RUNS S $OUT` (it waits for the queue's own process too).
+set -u
+R=$1; mkdir -p "$R/baselines/logs"
+if [ "${2-}" != --queue ]; then
+  BUDGET_S=${BUDGET_S:?"give BUDGET_S, the seconds from now that the queue may use, e.g. BUDGET_S=1600"}
+  BDONE=${BDONE:-"benchmarks/results/2026-12-21b_h100/baselines benchmarks/results/2026-12-21c_h100/baselines benchmarks/results/2026-12-22_h100/baselines benchmarks/results/2026-12-22b_h100/baselines"}
+  for b in $BDONE; do [ -d "$b" ] && cp -r "$b"/. "$R/baselines/"; done
+  (date -u; nvidia-smi -L; nproc; python3 -c "
+import jax, mujoco, mujoco_playground, brax, flax, optax, flashbax
+from importlib.metadata import version as v
+print({p: v(p) for p in ['jax','jaxlib','mujoco','mujoco-mjx','playground','brax','flax','optax','flashbax','chex']}); print(jax.devices())") > "$R/card.txt" 2>&1
+  DEADLINE=$(($(date +%s) + BUDGET_S)) setsid nohup bash "$0" "$R" --queue > "$R/queue.txt" 2>&1 < /dev/null &
+  sleep 1; echo "queue launched in $R (deadline in ${BUDGET_S}s)"; exit 0
+fi
+: "${DEADLINE:?}"
+# TD3 on every task's seed 0 first (so the IQM can cover all five tasks), then PPO's three seeds
+# left (short), then TD3's seeds 1
+QUEUE=${QUEUE:-"td3_playground:CartpoleSwingup:0 td3_playground:WalkerRun:0 td3_playground:FingerSpin:0
+  td3_playground:HopperHop:0 ppo_playground:FingerSpin:1 ppo_playground:WalkerRun:1 ppo_playground:HopperHop:1
+  td3_playground:CheetahRun:1 td3_playground:CartpoleSwingup:1 td3_playground:WalkerRun:1
+  td3_playground:FingerSpin:1 td3_playground:HopperHop:1"}
+# PPO FingerSpin: 250 s measured alone (2026-12-22b); WalkerRun: 151,411 env steps/s alone plus a
+# compile; HopperHop and TD3: not measured alone (TD3 CheetahRun took 1,130 s beside two runs)
+EST=${EST:-"ppo_playground:FingerSpin=280 ppo_playground:WalkerRun=450 ppo_playground:HopperHop=600 td3_playground=650"}
+STEPS=${STEPS:-49152000}
+est_base() {  # est_base ALG TASK: the table's estimate for the run (ALG:TASK before ALG)
+  local e="" kv; for kv in $EST; do
+    [ "${kv%%=*}" = "$1:$2" ] && e=${kv#*=}
+    [ "${kv%%=*}" = "$1" ] && [ -z "$e" ] && e=${kv#*=}
+  done; echo "${e:-600}"
+}
+est_of() {  # est_of ALG TASK: est_base times 1.1 x the algorithm's largest measured/table ratio so far
+  local m=MAXR_$1; local r=${!m:-}; [ -n "$r" ] && r=$((r * 110 / 100)) || r=100
+  echo $(($(est_base "$1" "$2") * r / 100))
+}
+for item in $QUEUE; do
+  IFS=: read -r alg task seed <<< "$item"
+  d="$R/baselines/$alg/$task/s$seed"
+  [ -f "$d/summary.json" ] && continue
+  e=$(est_of "$alg" "$task"); left=$((DEADLINE - $(date +%s)))
+  if [ "$e" -gt "$left" ]; then echo "-- $item skipped: about ${e}s needed, ${left}s left"; continue; fi
+  case $alg in
+    ppo_playground) b="ppo.num_timesteps=$STEPS ppo.num_evals=11 ppo.num_resets_per_eval=5" ;;
+    *) b="alg.total_timesteps=$STEPS num_evals=20" ;;
+  esac
+  echo "== $item $(date -u +%H:%M:%S) (about ${e}s, ${left}s left)"; t0=$(date +%s)
+  # shellcheck disable=SC2086  # b's words are separate overrides
+  python3 "purejaxql/$alg.py" env="$task" seed="$seed" $b env.impl=jax hydra.run.dir="$d" \
+    > "$R/baselines/logs/${alg}_${task}_s$seed.log" 2>&1
+  s=$?; t=$(($(date +%s) - t0)); echo "$item exit=$s ${t}s estimate=${e}s" >> "$R/times.txt"
+  if [ $s = 0 ]; then  # the algorithm's largest measured/table ratio so far, in percent
+    m=MAXR_$alg; p=$((t * 100 / $(est_base "$alg" "$task"))); [ $p -gt "${!m:-0}" ] && printf -v "$m" %s "$p"
+  fi
+done
+echo "queue done $(date -u +%H:%M:%S)"
