@@ -27,13 +27,20 @@ fi
 : "${DEADLINE:?}"
 # TD3 on every task's seed 0 first (so the IQM can cover all five tasks), then PPO's three seeds
 # left (short), then TD3's seeds 1
-QUEUE=${QUEUE:-"td3_playground:CartpoleSwingup:0 td3_playground:WalkerRun:0 td3_playground:FingerSpin:0
+QUEUE=${QUEUE:-"td3_playground:CartpoleSwingup:0 td3_playground:FingerSpin:0 td3_playground:WalkerRun:0
   td3_playground:HopperHop:0 ppo_playground:FingerSpin:1 ppo_playground:WalkerRun:1 ppo_playground:HopperHop:1
   td3_playground:CheetahRun:1 td3_playground:CartpoleSwingup:1 td3_playground:WalkerRun:1
   td3_playground:FingerSpin:1 td3_playground:HopperHop:1"}
 # PPO FingerSpin: 250 s measured alone (2026-12-22b); WalkerRun: 151,411 env steps/s alone plus a
-# compile; HopperHop and TD3: not measured alone (TD3 CheetahRun took 1,130 s beside two runs)
-EST=${EST:-"ppo_playground:FingerSpin=280 ppo_playground:WalkerRun=450 ppo_playground:HopperHop=600 td3_playground=650"}
+# compile; HopperHop: not measured alone. TD3 alone is not measured either (CheetahRun seed 0 took
+# 1,130 s beside two runs): its estimates are upper bounds, 100 s of compile plus 607 s of networks
+# (two vmapped CheetahRun seeds' probe, 2026-12-21, less their physics: one seed takes at most that)
+# plus one seed's physics at the raw stepping speeds (WalkerRun 160,653 env steps/s on an H100:
+# 306 s; CheetahRun 60 s; CartpoleSwingup 11 s; HopperHop taken as WalkerRun, FingerSpin as twice
+# CheetahRun)
+EST=${EST:-"ppo_playground:FingerSpin=280 ppo_playground:WalkerRun=450 ppo_playground:HopperHop=600
+  td3_playground:CartpoleSwingup=720 td3_playground:CheetahRun=770 td3_playground:FingerSpin=830
+  td3_playground:WalkerRun=1020 td3_playground:HopperHop=1020 td3_playground=1020"}
 STEPS=${STEPS:-49152000}
 est_base() {  # est_base ALG TASK: the table's estimate for the run (ALG:TASK before ALG)
   local e="" kv; for kv in $EST; do
