@@ -7,9 +7,10 @@
 # the deadline, BUDGET_S seconds from launch (give the device time left minus about 90 s: the start
 # of the machine, the calls' gaps and the last wait.sh's tar); a shorter one later in the queue may
 # still fit. Estimates (EST, seconds alone on an H100, compile included) grow by the largest
-# measured/estimated ratio of the algorithm's finished runs so far (plus 10%; it can shrink
-# them too); every run's time goes to
-# RUNS/times.txt. The command of each run is playground_baselines.sh's (one seed per run).
+# measured/estimated ratio of the algorithm's finished runs of as many seeds so far (plus 10%; it
+# can shrink them too); every run's time goes to
+# RUNS/times.txt. The command of each run is playground_baselines.sh's (a QUEUE seed A-B is one
+# run of seeds A..B vmapped, as its VMAP runs).
 # Follow it with `bash .dr/wait.sh RUNS S $OUT` (it waits for the queue's own process too).
 set -u
 R=$1; mkdir -p "$R/baselines/logs"
@@ -25,38 +26,54 @@ print({p: v(p) for p in ['jax','jaxlib','mujoco','mujoco-mjx','playground','brax
   sleep 1; echo "queue launched in $R (deadline in ${BUDGET_S}s)"; exit 0
 fi
 : "${DEADLINE:?}"
-# TD3 on every task's seed 0 first (so the IQM can cover all five tasks), then PPO's three seeds
-# left (short), then TD3's seeds 1
-QUEUE=${QUEUE:-"td3_playground:CartpoleSwingup:0 td3_playground:FingerSpin:0 td3_playground:WalkerRun:0
-  td3_playground:HopperHop:0 ppo_playground:FingerSpin:1 ppo_playground:WalkerRun:1 ppo_playground:HopperHop:1
-  td3_playground:CheetahRun:1 td3_playground:CartpoleSwingup:1 td3_playground:WalkerRun:1
-  td3_playground:FingerSpin:1 td3_playground:HopperHop:1"}
+# TD3's seeds left as vmapped pairs (A-B: seed=A num_seeds=2, one compile and one run directory
+# s0-1 for both, as PQN's runs; for TD3 a pair should cost less than its two seeds one at a time,
+# not measured side by side: one compile instead of two, and both seeds' networks in each kernel), CartpoleSwingup
+# (the shortest) and CheetahRun's seed 1 first, so the report's IQM covers TD3 on every task
+# sooner; PPO's three seeds left (short) fill the gaps that a pair no longer fits
+QUEUE=${QUEUE:-"td3_playground:CartpoleSwingup:0-1 td3_playground:CheetahRun:1 td3_playground:FingerSpin:0-1
+  ppo_playground:FingerSpin:1 td3_playground:WalkerRun:0-1 td3_playground:HopperHop:0-1
+  ppo_playground:WalkerRun:1 ppo_playground:HopperHop:1"}
 # PPO FingerSpin: 250 s measured alone (2026-12-22b); WalkerRun: 151,411 env steps/s alone plus a
-# compile; HopperHop: not measured alone. TD3 alone is not measured either (CheetahRun seed 0 took
-# 1,130 s beside two runs): its estimates are upper bounds, 100 s of compile plus 607 s of networks
-# (two vmapped CheetahRun seeds' probe, 2026-12-21, less their physics: one seed takes at most that)
-# plus one seed's physics at the raw stepping speeds (WalkerRun 160,653 env steps/s on an H100:
-# 306 s; CheetahRun 60 s; CartpoleSwingup 11 s; HopperHop taken as WalkerRun, FingerSpin as twice
-# CheetahRun)
+# compile; HopperHop: not measured alone. TD3 alone is not measured at this budget (CheetahRun
+# seed 0 took 1,130 s beside two runs). One seed's estimates are upper bounds, 100 s of compile
+# plus 607 s of networks (two vmapped CheetahRun seeds' probe, 2026-12-21, 148 s for 1e7 env steps
+# alone on an H100 scaled to 5e7, less their physics: one seed takes at most that) plus one
+# seed's physics at the raw stepping speeds (WalkerRun 160,653 env steps/s on an H100: 306 s;
+# CheetahRun 60 s; CartpoleSwingup 11 s; HopperHop taken as WalkerRun, FingerSpin as twice
+# CheetahRun). A pair's (ALG:TASK:2) are that probe's extrapolation, 105 s of compile (measured)
+# + 607 s + two seeds' physics, plus 10%: CheetahRun (105 + 727) x 1.1 = 915
 EST=${EST:-"ppo_playground:FingerSpin=280 ppo_playground:WalkerRun=450 ppo_playground:HopperHop=600
   td3_playground:CartpoleSwingup=720 td3_playground:CheetahRun=770 td3_playground:FingerSpin=830
-  td3_playground:WalkerRun=1020 td3_playground:HopperHop=1020 td3_playground=1020"}
+  td3_playground:WalkerRun=1020 td3_playground:HopperHop=1020 td3_playground=1020
+  td3_playground:CartpoleSwingup:2=810 td3_playground:CheetahRun:2=915 td3_playground:FingerSpin:2=1050
+  td3_playground:WalkerRun:2=1455 td3_playground:HopperHop:2=1455"}
 STEPS=${STEPS:-49152000}
-est_base() {  # est_base ALG TASK: the table's estimate for the run (ALG:TASK before ALG)
-  local e="" kv; for kv in $EST; do
-    [ "${kv%%=*}" = "$1:$2" ] && e=${kv#*=}
-    [ "${kv%%=*}" = "$1" ] && [ -z "$e" ] && e=${kv#*=}
-  done; echo "${e:-600}"
+est_base() {  # est_base ALG TASK N: the table's estimate for a run of N seeds (ALG:TASK:N, else
+  # ALG:TASK, else ALG; for N > 1 without an ALG:TASK:N entry, N times the one-seed estimate)
+  local e="" kv k1="$1:$2" kn="$1:$2:${3:-1}"; [ "${3:-1}" = 1 ] && kn=$k1
+  for kv in $EST; do [ "${kv%%=*}" = "$kn" ] && e=${kv#*=}; done
+  [ -z "$e" ] && for kv in $EST; do [ "${kv%%=*}" = "$k1" ] && e=${kv#*=}; done
+  [ -z "$e" ] && for kv in $EST; do [ "${kv%%=*}" = "$1" ] && e=${kv#*=}; done
+  e=${e:-600}; if [ "$kn" != "$k1" ] && [[ " $EST " != *" $kn="* ]]; then e=$((e * $3)); fi
+  echo "$e"
 }
-est_of() {  # est_of ALG TASK: est_base times 1.1 x the algorithm's largest measured/table ratio so far
-  local m=MAXR_$1; local r=${!m:-}; [ -n "$r" ] && r=$((r * 110 / 100)) || r=100
-  echo $(($(est_base "$1" "$2") * r / 100))
+est_of() {  # est_of ALG TASK N: est_base times 1.1 x the largest measured/table ratio so far of the
+  # algorithm's runs of N seeds (ratios are kept apart by N: the pairs' estimates are tighter)
+  local m=MAXR_$1_${3:-1}; local r=${!m:-}; [ -n "$r" ] && r=$((r * 110 / 100)) || r=100
+  echo $(($(est_base "$1" "$2" "${3:-1}") * r / 100))
 }
 for item in $QUEUE; do
   IFS=: read -r alg task seed <<< "$item"
   d="$R/baselines/$alg/$task/s$seed"
   [ -f "$d/summary.json" ] && continue
-  e=$(est_of "$alg" "$task"); left=$((DEADLINE - $(date +%s)))
+  seeds="seed=$seed"; pair=${seed#*-}; n=1
+  if [ "$pair" != "$seed" ]; then  # a seed pair A-B: seeds A..B vmapped in one run (num_seeds)
+    a=${seed%-*}; n=$((pair - a + 1)); seeds="seed=$a num_seeds=$n"; done1=""
+    for ((k = a; k <= pair; k++)); do [ -f "$R/baselines/$alg/$task/s$k/summary.json" ] && done1="$done1 s$k"; done
+    if [ -n "$done1" ]; then echo "-- $item skipped: seed(s)$done1 finished on their own already"; continue; fi
+  fi
+  e=$(est_of "$alg" "$task" "$n"); left=$((DEADLINE - $(date +%s)))
   if [ "$e" -gt "$left" ]; then echo "-- $item skipped: about ${e}s needed, ${left}s left"; continue; fi
   case $alg in
     ppo_playground) b="ppo.num_timesteps=$STEPS ppo.num_evals=11 ppo.num_resets_per_eval=5" ;;
@@ -64,11 +81,11 @@ for item in $QUEUE; do
   esac
   echo "== $item $(date -u +%H:%M:%S) (about ${e}s, ${left}s left)"; t0=$(date +%s)
   # shellcheck disable=SC2086  # b's words are separate overrides
-  python3 "purejaxql/$alg.py" env="$task" seed="$seed" $b env.impl=jax hydra.run.dir="$d" \
+  python3 "purejaxql/$alg.py" env="$task" $seeds $b env.impl=jax hydra.run.dir="$d" \
     > "$R/baselines/logs/${alg}_${task}_s$seed.log" 2>&1
   s=$?; t=$(($(date +%s) - t0)); echo "$item exit=$s ${t}s estimate=${e}s" >> "$R/times.txt"
   if [ $s = 0 ]; then  # the algorithm's largest measured/table ratio so far, in percent
-    m=MAXR_$alg; p=$((t * 100 / $(est_base "$alg" "$task"))); [ $p -gt "${!m:-0}" ] && printf -v "$m" %s "$p"
+    m=MAXR_${alg}_$n; p=$((t * 100 / $(est_base "$alg" "$task" "$n"))); [ $p -gt "${!m:-0}" ] && printf -v "$m" %s "$p"
   fi
 done
 echo "queue done $(date -u +%H:%M:%S)"
