@@ -49,14 +49,14 @@ EST=${EST:-"ppo_playground:FingerSpin=280 ppo_playground:WalkerRun=450 ppo_playg
   td3_playground:CartpoleSwingup:2=810 td3_playground:CheetahRun:2=915 td3_playground:FingerSpin:2=1050
   td3_playground:WalkerRun:2=1455 td3_playground:HopperHop:2=1455"}
 STEPS=${STEPS:-49152000}
-est_base() {  # est_base ALG TASK N: the table's estimate for a run of N seeds (ALG:TASK:N, else
-  # ALG:TASK, else ALG; for N > 1 without an ALG:TASK:N entry, N times the one-seed estimate)
-  local e="" kv k1="$1:$2" kn="$1:$2:${3:-1}"; [ "${3:-1}" = 1 ] && kn=$k1
-  for kv in $EST; do [ "${kv%%=*}" = "$kn" ] && e=${kv#*=}; done
-  [ -z "$e" ] && for kv in $EST; do [ "${kv%%=*}" = "$k1" ] && e=${kv#*=}; done
-  [ -z "$e" ] && for kv in $EST; do [ "${kv%%=*}" = "$1" ] && e=${kv#*=}; done
-  e=${e:-600}; if [ "$kn" != "$k1" ] && [[ " $EST " != *" $kn="* ]]; then e=$((e * $3)); fi
-  echo "$e"
+est_base() {  # est_base ALG TASK N: the table's estimate for a run of N seeds: ALG:TASK:N, else
+  # ALG:TASK, else ALG (for N > 1 these two times N), else 600 s
+  local key kv n=${3:-1} k
+  for key in "$1:$2:$n" "$1:$2" "$1"; do
+    for kv in $EST; do
+      if [ "${kv%%=*}" = "$key" ]; then k=1; [ "$key" != "$1:$2:$n" ] && k=$n; echo $((${kv#*=} * k)); return; fi
+    done
+  done; echo $((600 * n))
 }
 est_of() {  # est_of ALG TASK N: est_base times 1.1 x the largest measured/table ratio so far of the
   # algorithm's runs of N seeds (ratios are kept apart by N: the pairs' estimates are tighter)
