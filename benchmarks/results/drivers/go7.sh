@@ -18,7 +18,7 @@ MBDONE=${MBDONE:-benchmarks/results/2026-12-20_h200/minatar_baselines}
 [ -d "$MBDONE" ] && mkdir -p "$R/minatar_baselines" && cp -r "$MBDONE"/. "$R/minatar_baselines/"
 # finished comparison runs of earlier sessions (PQN HopperHop, PPO CheetahRun x2, WalkerRun s0 and CartpoleSwingup x2 on
 # 2026-12-21, PPO HopperHop s0 on 2026-12-22; PQN FingerSpin, PPO FingerSpin s0 and TD3 CheetahRun s0 on 2026-12-22b): skipped
-BDONE=${BDONE:-"benchmarks/results/2026-12-21b_h100/baselines benchmarks/results/2026-12-21c_h100/baselines benchmarks/results/2026-12-22_h100/baselines benchmarks/results/2026-12-22b_h100/baselines"}
+BDONE=${BDONE:-"benchmarks/results/2026-12-21b_h100/baselines benchmarks/results/2026-12-21c_h100/baselines benchmarks/results/2026-12-22_h100/baselines benchmarks/results/2026-12-22b_h100/baselines benchmarks/results/2026-12-22c_h100/baselines"}
 for b in $BDONE; do [ -d "$b" ] && mkdir -p "$R/baselines" && cp -r "$b"/. "$R/baselines/"; done
 for t in 2026-12-19_h200/CheetahRun 2026-12-19_h200/CartpoleSwingup 2026-12-20_h200/WalkerRun; do
   d="$R/baselines/pqn_playground/${t#*/}/s0-1"; mkdir -p "$d"; cp benchmarks/results/$t/{config.yaml,metrics.csv,summary.json} "$d/"
