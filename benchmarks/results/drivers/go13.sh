@@ -16,7 +16,7 @@ set -u
 R=$1; mkdir -p "$R/baselines/logs"
 if [ "${2-}" != --queue ]; then
   BUDGET_S=${BUDGET_S:?"give BUDGET_S, the seconds from now that the queue may use, e.g. BUDGET_S=1600"}
-  BDONE=${BDONE:-"benchmarks/results/2026-12-21b_h100/baselines benchmarks/results/2026-12-21c_h100/baselines benchmarks/results/2026-12-22_h100/baselines benchmarks/results/2026-12-22b_h100/baselines benchmarks/results/2026-12-22c_h100/baselines benchmarks/results/2026-12-22d_h100/baselines"}
+  BDONE=${BDONE:-"benchmarks/results/2026-12-21b_h100/baselines benchmarks/results/2026-12-21c_h100/baselines benchmarks/results/2026-12-22_h100/baselines benchmarks/results/2026-12-22b_h100/baselines benchmarks/results/2026-12-22c_h100/baselines benchmarks/results/2026-12-22d_h100/baselines benchmarks/results/2026-12-22e_h100/baselines"}
   for b in $BDONE; do [ -d "$b" ] && cp -r "$b"/. "$R/baselines/"; done
   (date -u; nvidia-smi -L; nproc; python3 -c "
 import jax, mujoco, mujoco_playground, brax, flax, optax, flashbax
@@ -29,13 +29,13 @@ fi
 # TD3's seeds left as vmapped pairs (A-B: seed=A num_seeds=2, one compile and one run directory
 # s0-1 for both, as PQN's runs: one compile instead of two, and both seeds' networks in each
 # kernel; CartpoleSwingup's pair took 619 s and CheetahRun's seed 1 alone 490 s on an H100,
-# 2026-12-22c). The long pair first, as only a fresh budget fits it (WalkerRun's took 1,155 s,
-# 2026-12-22d); FingerSpin's pair and PPO's seed left fill a budget that it no longer fits. Done
-# by the 45th session (skipped when copied in from BDONE): TD3 CartpoleSwingup 0-1, CheetahRun 0
-# and 1 and WalkerRun 0-1, PPO FingerSpin 1 and WalkerRun 1
-QUEUE=${QUEUE:-"td3_playground:HopperHop:0-1 td3_playground:FingerSpin:0-1 ppo_playground:HopperHop:1"}
+# 2026-12-22c). Longest first (WalkerRun's pair took 1,155 s, 2026-12-22d; HopperHop's 1,082 s,
+# 2026-12-22e). Done by the 46th session (skipped when copied in from BDONE): TD3
+# CartpoleSwingup 0-1, CheetahRun 0 and 1, WalkerRun 0-1 and HopperHop 0-1, PPO FingerSpin 1,
+# WalkerRun 1 and HopperHop 1; only TD3 FingerSpin 0-1 is left
+QUEUE=${QUEUE:-"td3_playground:FingerSpin:0-1"}
 # PPO FingerSpin: 250 s measured alone (2026-12-22b), 275 s (2026-12-22c); WalkerRun: 436 s alone
-# (2026-12-22d, against 450); HopperHop: not measured alone. TD3 one seed alone: CheetahRun
+# (2026-12-22d, against 450); HopperHop: 441 s alone (2026-12-22e, against 600). TD3 one seed alone: CheetahRun
 # seed 1 took 490 s (409 s of training, 69 s of compile; 2026-12-22c) against the 770 s upper
 # bound below: 100 s of compile plus 607 s of networks (two vmapped CheetahRun seeds' probe,
 # 2026-12-21, 148 s for 1e7 env steps alone on an H100 scaled to 5e7, less their physics) plus one
@@ -48,7 +48,9 @@ QUEUE=${QUEUE:-"td3_playground:HopperHop:0-1 td3_playground:FingerSpin:0-1 ppo_p
 # WalkerRun (105 + 551 + 612 + 12) x 1.1 = 1408 and FingerSpin (105 + 551 + 240 + 12) x 1.1 = 999.
 # WalkerRun's pair then took 1,155 s (1,063 s of training, 77 s of compile; 2026-12-22d): its
 # physics cost 490 s more than CartpoleSwingup's pair, not the 590 s of twice one seed's, so
-# HopperHop's pair (physics taken as WalkerRun's) is now WalkerRun's measured 1,155 s plus 10%
+# HopperHop's pair (physics taken as WalkerRun's) is now WalkerRun's measured 1,155 s plus 10%;
+# it took 1,082 s (962 s of training, 100 s of compile; 2026-12-22e). PPO HopperHop seed 1 took
+# 441 s alone (265 s of training, 161 s of compile; 2026-12-22e) against 600
 EST=${EST:-"ppo_playground:FingerSpin=280 ppo_playground:WalkerRun=450 ppo_playground:HopperHop=600
   td3_playground:CartpoleSwingup=720 td3_playground:CheetahRun=770 td3_playground:FingerSpin=830
   td3_playground:WalkerRun=1020 td3_playground:HopperHop=1020 td3_playground=1020
