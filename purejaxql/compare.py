@@ -26,6 +26,7 @@ from scipy import stats
 N_BOOT = 10_000
 RNG_SEED = 0
 DM_CONTROL_MAX = 1000.0
+FEW_SEEDS = 3  # below this many scored seeds the report says its intervals understate uncertainty
 DM_CONTROL_TASKS = frozenset(
     "AcrobotSwingup AcrobotSwingupSparse BallInCup CartpoleBalance CartpoleBalanceSparse "
     "CartpoleSwingup CartpoleSwingupSparse CheetahRun FingerSpin FingerTurnEasy FingerTurnHard "
@@ -286,6 +287,15 @@ def write_report(runs, out_dir, max_score: dict | None = None, late: int = 1) ->
     if repeated:
         lines += ["", "Seeds found in more than one run directory, each counted once per run (right "
                   f"only for runs that differ on purpose, which then need --label): {'; '.join(repeated)}."]
+    few = sorted(f"{task} / {alg} ({n})" for (task, alg), v in finals.items()
+                 if 0 < (n := int(np.isfinite(v).sum())) < FEW_SEEDS)
+    if few:
+        which = ("every task and algorithm" if len(few) == len(finals)
+                 else ", ".join(few))
+        lines += ["", f"Fewer than {FEW_SEEDS} seeds ({which}): a bootstrap over seeds resamples "
+                  "only the scores it has, so its intervals lie between them (with 1 seed they "
+                  "have no width) and understate the uncertainty; run more seeds before reading "
+                  "them as confidence intervals."]
     if unscored:
         lines += ["", "Seeds without a finite eval return in any row (no evaluation ended an episode), "
                   f"left out of every statistic: {', '.join(unscored)}."]

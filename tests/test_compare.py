@@ -274,3 +274,18 @@ def test_a_seed_in_two_run_directories_is_named_in_the_report(tree, tmp_path):
     text = compare.write_report(runs, tmp_path / "report").read_text()
     assert "Seeds found in more than one run directory" in text
     assert "CheetahRun / pqn_playground seed 1 (2 runs)." in text
+
+
+def test_few_seeds_are_named_in_the_report(tree, tmp_path):
+    """With under 3 seeds a bootstrap CI cannot show spread it has not seen: the report says so,
+    naming the groups (all of them in one phrase when every group has too few)."""
+    runs = compare.load_runs([tree])
+    text = compare.write_report(runs, tmp_path / "r1").read_text()
+    # the tree: pqn CheetahRun 3 seeds (a and b), WalkerWalk 2, sac CheetahRun 2, Breakout 3
+    assert ("Fewer than 3 seeds (CheetahRun / sac (2), WalkerWalk / pqn_playground (2)): "
+            "a bootstrap over seeds") in text
+    text = compare.write_report(compare.load_runs([tree / "pqn_playground" / "CheetahRun" / "a"]),
+                                tmp_path / "r2").read_text()
+    assert "Fewer than 3 seeds (every task and algorithm)" in text
+    text = compare.write_report(compare.load_runs([tree / "pqn_minatar"]), tmp_path / "r3").read_text()
+    assert "Fewer than 3 seeds" not in text
