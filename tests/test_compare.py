@@ -207,6 +207,8 @@ def test_seeds_without_a_score_are_left_out_and_listed(tmp_path):
     assert f"| atari | pqn_atari | {np.mean([3 / 8, 1.0]):.3f} |" in text
     assert "| atari | dqn_atari |" not in text
     assert "Pong-v5 / pqn_atari (1 of 3)" in text and "Pong-v5 / dqn_atari (1 of 1)" in text
+    # the few-seeds note counts scored seeds and names only groups that have some
+    assert "Fewer than 3 seeds (Pong-v5 / pqn_atari (2)): " in text
     assert "nan" not in text.lower()
     steps, _, mean, ci = compare._curve(runs, "Pong-v5", "pqn_atari")
     assert np.isfinite(mean).all() and np.isfinite(ci).all()
