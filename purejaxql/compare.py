@@ -229,11 +229,14 @@ def write_report(runs, out_dir, max_score: dict | None = None, late: int = 1) ->
              "", "| task | algorithm | mean | 95% CI | seeds | env steps |",
              "|---|---|---|---|---|---|"]
     unscored = []  # seeds with no finite return are left out of every statistic, and listed
+    few = []  # groups with some but under FEW_SEEDS scored seeds, named in the report
     for (task, alg), v in sorted(finals.items()):
         ok = v[np.isfinite(v)]
         seeds = f"{len(ok)}" if len(ok) == len(v) else f"{len(ok)} of {len(v)}"
         if len(ok) < len(v):
             unscored.append(f"{task} / {alg} ({len(v) - len(ok)} of {len(v)})")
+        if 0 < len(ok) < FEW_SEEDS:
+            few.append(f"{task} / {alg} ({len(ok)})")
         steps = _steps_text(budgets[task, alg])
         if not len(ok):
             lines.append(f"| {task} | {alg} | - | - | {seeds} | {steps} |")
@@ -287,11 +290,8 @@ def write_report(runs, out_dir, max_score: dict | None = None, late: int = 1) ->
     if repeated:
         lines += ["", "Seeds found in more than one run directory, each counted once per run (right "
                   f"only for runs that differ on purpose, which then need --label): {'; '.join(repeated)}."]
-    few = sorted(f"{task} / {alg} ({n})" for (task, alg), v in finals.items()
-                 if 0 < (n := int(np.isfinite(v).sum())) < FEW_SEEDS)
     if few:
-        which = ("every task and algorithm" if len(few) == len(finals)
-                 else ", ".join(few))
+        which = "every task and algorithm" if len(few) == len(finals) else ", ".join(few)
         lines += ["", f"Fewer than {FEW_SEEDS} seeds ({which}): a bootstrap over seeds resamples "
                   "only the scores it has, so its intervals lie between them (with 1 seed they "
                   "have no width) and understate the uncertainty; run more seeds before reading "
