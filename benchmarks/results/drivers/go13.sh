@@ -16,7 +16,9 @@ set -u
 R=$1; mkdir -p "$R/baselines/logs"
 if [ "${2-}" != --queue ]; then
   BUDGET_S=${BUDGET_S:?"give BUDGET_S, the seconds from now that the queue may use, e.g. BUDGET_S=1600"}
-  BDONE=${BDONE:-"benchmarks/results/2026-12-21b_h100/baselines benchmarks/results/2026-12-21c_h100/baselines benchmarks/results/2026-12-22_h100/baselines benchmarks/results/2026-12-22b_h100/baselines benchmarks/results/2026-12-22c_h100/baselines benchmarks/results/2026-12-22d_h100/baselines benchmarks/results/2026-12-22e_h100/baselines"}
+  # every run of the comparison is done since the 47th session: say which runs to add
+  [ -n "${QUEUE-}" ] || { echo "go13.sh: the comparison's runs are all done; give QUEUE, e.g. QUEUE=ppo_playground:CheetahRun:3 for another seed"; exit 2; }
+  BDONE=${BDONE:-"benchmarks/results/2026-12-21b_h100/baselines benchmarks/results/2026-12-21c_h100/baselines benchmarks/results/2026-12-22_h100/baselines benchmarks/results/2026-12-22b_h100/baselines benchmarks/results/2026-12-22c_h100/baselines benchmarks/results/2026-12-22d_h100/baselines benchmarks/results/2026-12-22e_h100/baselines benchmarks/results/2026-12-24_h100/baselines"}
   for b in $BDONE; do [ -d "$b" ] && cp -r "$b"/. "$R/baselines/"; done
   (date -u; nvidia-smi -L; nproc; python3 -c "
 import jax, mujoco, mujoco_playground, brax, flax, optax, flashbax
@@ -30,10 +32,10 @@ fi
 # s0-1 for both, as PQN's runs: one compile instead of two, and both seeds' networks in each
 # kernel; CartpoleSwingup's pair took 619 s and CheetahRun's seed 1 alone 490 s on an H100,
 # 2026-12-22c). Longest first (WalkerRun's pair took 1,155 s, 2026-12-22d; HopperHop's 1,082 s,
-# 2026-12-22e). Done by the 46th session (skipped when copied in from BDONE): TD3
-# CartpoleSwingup 0-1, CheetahRun 0 and 1, WalkerRun 0-1 and HopperHop 0-1, PPO FingerSpin 1,
-# WalkerRun 1 and HopperHop 1; only TD3 FingerSpin 0-1 is left
-QUEUE=${QUEUE:-"td3_playground:FingerSpin:0-1"}
+# 2026-12-22e; FingerSpin's 880 s, 800 s of training, 66 s of compile, 2026-12-24). Every run of
+# the comparison is done since the 47th session (TD3 FingerSpin 0-1 and a third PPO CheetahRun
+# seed, 2026-12-24), so QUEUE has no default: give the runs to add, e.g. more seeds
+QUEUE=${QUEUE:?"give QUEUE"}
 # PPO FingerSpin: 250 s measured alone (2026-12-22b), 275 s (2026-12-22c); WalkerRun: 436 s alone
 # (2026-12-22d, against 450); HopperHop: 441 s alone (2026-12-22e, against 600). TD3 one seed alone: CheetahRun
 # seed 1 took 490 s (409 s of training, 69 s of compile; 2026-12-22c) against the 770 s upper
@@ -50,8 +52,11 @@ QUEUE=${QUEUE:-"td3_playground:FingerSpin:0-1"}
 # physics cost 490 s more than CartpoleSwingup's pair, not the 590 s of twice one seed's, so
 # HopperHop's pair (physics taken as WalkerRun's) is now WalkerRun's measured 1,155 s plus 10%;
 # it took 1,082 s (962 s of training, 100 s of compile; 2026-12-22e). PPO HopperHop seed 1 took
-# 441 s alone (265 s of training, 161 s of compile; 2026-12-22e) against 600
+# 441 s alone (265 s of training, 161 s of compile; 2026-12-22e) against 600; PPO CheetahRun seed
+# 2 293 s alone (127 s of training, 152 s of compile; 2026-12-24) against the default 600 (330
+# now); PPO CartpoleSwingup 64 s of training after 61 and 69 s compiles (2026-12-21c; 250 here)
 EST=${EST:-"ppo_playground:FingerSpin=280 ppo_playground:WalkerRun=450 ppo_playground:HopperHop=600
+  ppo_playground:CheetahRun=330 ppo_playground:CartpoleSwingup=250
   td3_playground:CartpoleSwingup=720 td3_playground:CheetahRun=770 td3_playground:FingerSpin=830
   td3_playground:WalkerRun=1020 td3_playground:HopperHop=1020 td3_playground=1020
   td3_playground:CartpoleSwingup:2=759 td3_playground:CheetahRun:2=867 td3_playground:FingerSpin:2=999

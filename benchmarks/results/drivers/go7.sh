@@ -21,7 +21,7 @@ MBDONE=${MBDONE:-benchmarks/results/2026-12-20_h200/minatar_baselines}
 # TD3 CheetahRun s1 and PPO FingerSpin s1 on 2026-12-22c; PPO WalkerRun s1 on 2026-12-22d; PPO HopperHop s1 on
 # 2026-12-22e): skipped. TD3 CartpoleSwingup (2026-12-22c), WalkerRun (2026-12-22d) and HopperHop (2026-12-22e) ran as vmapped pairs, in s0-1/, which this script's one-run-per-seed TD3 stream does not see, so it would train those seeds again
 # (and with TD3VMAP=td3_playground, CheetahRun's as a pair). go13.sh, which knows both layouts, drives the runs left
-BDONE=${BDONE:-"benchmarks/results/2026-12-21b_h100/baselines benchmarks/results/2026-12-21c_h100/baselines benchmarks/results/2026-12-22_h100/baselines benchmarks/results/2026-12-22b_h100/baselines benchmarks/results/2026-12-22c_h100/baselines benchmarks/results/2026-12-22d_h100/baselines benchmarks/results/2026-12-22e_h100/baselines"}
+BDONE=${BDONE:-"benchmarks/results/2026-12-21b_h100/baselines benchmarks/results/2026-12-21c_h100/baselines benchmarks/results/2026-12-22_h100/baselines benchmarks/results/2026-12-22b_h100/baselines benchmarks/results/2026-12-22c_h100/baselines benchmarks/results/2026-12-22d_h100/baselines benchmarks/results/2026-12-22e_h100/baselines benchmarks/results/2026-12-24_h100/baselines"}
 for b in $BDONE; do [ -d "$b" ] && mkdir -p "$R/baselines" && cp -r "$b"/. "$R/baselines/"; done
 for t in 2026-12-19_h200/CheetahRun 2026-12-19_h200/CartpoleSwingup 2026-12-20_h200/WalkerRun; do
   d="$R/baselines/pqn_playground/${t#*/}/s0-1"; mkdir -p "$d"; cp benchmarks/results/$t/{config.yaml,metrics.csv,summary.json} "$d/"
