@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# bash .dr/go13.sh RUNS: the comparison's remaining runs one after another in the background, in
+# bash .dr/go13.sh RUNS: QUEUE's runs (it ran the comparison's last ones) one after another in the background, in
 # QUEUE's order, so the GPU runs one job at a time and the session's end cuts at most one run (in
 # the 42nd session three streams side by side left two runs cut at 50%; with the other two killed,
 # PQN's FingerSpin run finished its last half in under four minutes). Finished runs (copied in from

@@ -19,7 +19,7 @@ MBDONE=${MBDONE:-benchmarks/results/2026-12-20_h200/minatar_baselines}
 # finished comparison runs of earlier sessions (PQN HopperHop, PPO CheetahRun x2, WalkerRun s0 and CartpoleSwingup x2 on
 # 2026-12-21, PPO HopperHop s0 on 2026-12-22; PQN FingerSpin, PPO FingerSpin s0 and TD3 CheetahRun s0 on 2026-12-22b;
 # TD3 CheetahRun s1 and PPO FingerSpin s1 on 2026-12-22c; PPO WalkerRun s1 on 2026-12-22d; PPO HopperHop s1 on
-# 2026-12-22e): skipped. TD3 CartpoleSwingup (2026-12-22c), WalkerRun (2026-12-22d) and HopperHop (2026-12-22e) ran as vmapped pairs, in s0-1/, which this script's one-run-per-seed TD3 stream does not see, so it would train those seeds again
+# 2026-12-22e; PPO CheetahRun s2 on 2026-12-24): skipped. TD3 CartpoleSwingup (2026-12-22c), WalkerRun (2026-12-22d), HopperHop (2026-12-22e) and FingerSpin (2026-12-24) ran as vmapped pairs, in s0-1/, which this script's one-run-per-seed TD3 stream does not see, so it would train those seeds again
 # (and with TD3VMAP=td3_playground, CheetahRun's as a pair). go13.sh, which knows both layouts, drives the runs left
 BDONE=${BDONE:-"benchmarks/results/2026-12-21b_h100/baselines benchmarks/results/2026-12-21c_h100/baselines benchmarks/results/2026-12-22_h100/baselines benchmarks/results/2026-12-22b_h100/baselines benchmarks/results/2026-12-22c_h100/baselines benchmarks/results/2026-12-22d_h100/baselines benchmarks/results/2026-12-22e_h100/baselines benchmarks/results/2026-12-24_h100/baselines"}
 for b in $BDONE; do [ -d "$b" ] && mkdir -p "$R/baselines" && cp -r "$b"/. "$R/baselines/"; done
