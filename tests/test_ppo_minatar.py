@@ -130,10 +130,14 @@ def test_clipped_surrogate_matches_loop_and_has_no_gradient_where_clipped():
     B, eps = 200, 0.2
     ratio = np.exp(rng.normal(size=B) * 0.4)  # ratios on both sides of [0.8, 1.2]
     adv = rng.normal(size=B)
-    expected = -np.mean([min(ratio[i] * adv[i], np.clip(ratio[i], 1 - eps, 1 + eps) * adv[i])
-                         for i in range(B)])
+    terms = np.array([min(ratio[i] * adv[i], np.clip(ratio[i], 1 - eps, 1 + eps) * adv[i])
+                      for i in range(B)])
+    expected = -terms.mean()
     got = ppo.clipped_surrogate(jnp.asarray(ratio), jnp.asarray(adv), eps)
-    assert float(got) == pytest.approx(expected, rel=1e-5)
+    # the terms have either sign, so their mean can land near 0, where a tolerance relative to
+    # the mean alone asks more than float32 gives (about 1 run in 140 failed): the absolute part
+    # is relative to the terms' scale (float32's error, measured over 3,000 draws, is under 1e-7 of it)
+    assert float(got) == pytest.approx(expected, rel=1e-5, abs=1e-6 * np.abs(terms).mean())
     # the gradient w.r.t. a ratio is -A/B where the unclipped term is the min, 0 where clipping
     # took over (ratio above 1 + eps with A > 0, below 1 - eps with A < 0)
     grad = np.asarray(jax.grad(ppo.clipped_surrogate)(jnp.asarray(ratio), jnp.asarray(adv), eps))
@@ -167,12 +171,16 @@ def test_ppo_loss_combines_the_pieces():
     logp = np_log_softmax(logits)[np.arange(B), a]
     ratio = np.exp(logp - old_logp)
     norm_adv = (adv - adv.mean()) / (adv.std() + 1e-8)
-    actor = -np.mean(np.minimum(ratio * norm_adv, np.clip(ratio, 1 - eps, 1 + eps) * norm_adv))
+    actor_terms = np.minimum(ratio * norm_adv, np.clip(ratio, 1 - eps, 1 + eps) * norm_adv)
+    actor = -actor_terms.mean()
     v_clip = old_values + np.clip(values - old_values, -eps, eps)
     value = 0.5 * np.mean(np.maximum((values - targets) ** 2, (v_clip - targets) ** 2))
     p = np.exp(np_log_softmax(logits))
     entropy = np.mean(-(p * np.log(p)).sum(-1))
-    assert float(pieces["actor_loss"]) == pytest.approx(actor, rel=1e-4)
+    # the normalised advantages have mean 0, so the actor loss can be near 0: as in the surrogate
+    # test, the absolute part is relative to the terms' scale (float32's error: under 2e-7 of it)
+    assert float(pieces["actor_loss"]) == pytest.approx(
+        actor, rel=1e-4, abs=1e-5 * np.abs(actor_terms).mean())
     assert float(pieces["value_loss"]) == pytest.approx(value, rel=1e-5)
     assert float(pieces["entropy"]) == pytest.approx(entropy, rel=1e-5)
     assert float(total) == pytest.approx(actor + vf * value - ent * entropy, rel=1e-4)
